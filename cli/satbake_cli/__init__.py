@@ -1,0 +1,51 @@
+"""The ``satbake`` command line: ``main(argv) -> int`` with named exit codes.
+
+Subcommands: ``bake`` (probes -> output folders), ``info`` (what a probe file holds),
+``doctor`` (versions and backends on this machine).  Errors a user can cause print one line
+``satbake: error: <file>: <problem>`` on stderr and exit non-zero (see :mod:`satbake_cli.exitcodes`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from satbake_cli import exitcodes
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from satbake import __version__
+    from satbake_cli import bake, doctor, info
+
+    parser = argparse.ArgumentParser(
+        prog="satbake",
+        description="HDR image-based-lighting pre-filter with offset summed-area tables.",
+        epilog=exitcodes.HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"satbake {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in (bake, info, doctor):
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (never raises for user errors)."""
+    from satbake.errors import SatbakeError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse exits 2 on usage errors, 0 on --help
+        return int(exc.code or 0)
+    try:
+        code: int = args.run(args)
+        return code
+    except SatbakeError as exc:
+        print(f"satbake: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("satbake: interrupted", file=sys.stderr)
+        return exitcodes.INTERRUPTED

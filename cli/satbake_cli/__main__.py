@@ -1,0 +1,3 @@
+from satbake_cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,52 @@
+"""``satbake doctor``: library versions and every backend with its device, or why it is unavailable."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+from typing import Any
+
+from satbake_cli import exitcodes
+
+LIBRARIES = ("numpy", "OpenImageIO", "PyOpenColorIO", "OpenEXR", "moderngl", "pyopencl", "numba")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("doctor", help="check libraries and backends", description=__doc__)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(run=run)
+
+
+def _version(name: str) -> str:
+    try:
+        module = importlib.import_module(name)
+    except Exception as exc:  # a broken install is exactly what doctor reports
+        return f"missing ({exc.__class__.__name__}: {exc})"
+    return str(getattr(module, "__version__", getattr(module, "VERSION", "installed")))
+
+
+def run(args: argparse.Namespace) -> int:
+    from satbake import __version__, backends
+
+    rows = backends.status()
+    report = {
+        "satbake": __version__,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "libraries": {name: _version(name) for name in LIBRARIES},
+        "backends": [row.__dict__ for row in rows],
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"satbake {__version__} on Python {report['python']} ({report['platform']})")
+        for name, version in report["libraries"].items():
+            print(f"  {name:<14} {version}")
+        print("backends:")
+        for row in rows:
+            state = row.device if row.available else f"unavailable: {row.reason}"
+            print(f"  {row.name:<4} {'ok  ' if row.available else 'NO  '} {state}")
+    return exitcodes.OK if any(r.available for r in rows) else exitcodes.NO_BACKEND

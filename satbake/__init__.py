@@ -1,0 +1,60 @@
+"""satbake: HDR image-based-lighting pre-filter with offset summed-area tables.
+
+Public API (stable names; see README and docs/):
+
+* :func:`load_probe` - read an HDR light probe into linear working-space radiance.
+* :func:`to_dual_paraboloid` - resample it into two padded dual-paraboloid faces.
+* :func:`build_sat` - build an offset summed-area table (orders 1-3) on a backend.
+* :func:`bake` - the whole pipeline into an output folder with ``manifest.json``.
+* :class:`Settings` - every option that changes a bake's output.
+
+Importing satbake imports no GPU package: backends load lazily (``satbake.backends``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Faces",
+    "Probe",
+    "SatTable",
+    "Settings",
+    "__version__",
+    "bake",
+    "build_sat",
+    "load_probe",
+    "to_dual_paraboloid",
+]
+
+_LAZY = {
+    "bake": "satbake.pipeline:bake",
+    "build_sat": "satbake.sat:build_sat",
+    "SatTable": "satbake.sat:SatTable",
+    "load_probe": "satbake.probe:load_probe",
+    "Probe": "satbake.probe:Probe",
+    "to_dual_paraboloid": "satbake.paraboloid:to_dual_paraboloid",
+    "Faces": "satbake.paraboloid:Faces",
+    "Settings": "satbake.settings:Settings",
+}
+
+if TYPE_CHECKING:
+    from satbake.pipeline import bake
+    from satbake.paraboloid import Faces, to_dual_paraboloid
+    from satbake.probe import Probe, load_probe
+    from satbake.sat import SatTable, build_sat
+    from satbake.settings import Settings
+
+
+def __getattr__(name: str) -> Any:
+    """Load public names on first use, so ``import satbake`` stays light (no OIIO, no GL)."""
+    if name not in _LAZY:
+        raise AttributeError(f"module 'satbake' has no attribute {name!r}")
+    import importlib
+
+    module_name, _, attr = _LAZY[name].partition(":")
+    value = getattr(importlib.import_module(module_name), attr)
+    globals()[name] = value
+    return value

@@ -1,0 +1,125 @@
+"""Backend registry: where summed-area tables are built.
+
+A backend turns a float32 face ``[M, M, C]`` and an :class:`~satbake.sat.EncodingPlan` into the
+raw table the CPU reference (:func:`satbake.sat.reference_table`) defines: exactly equal for the
+``wrap`` encoding, within :meth:`SatTable.error_bound` for float ones.
+
+Backends are import strings loaded on first use, so ``import satbake`` imports no GPU package.
+``ImportError`` while loading means "not installed"; :class:`BackendUnavailable` means "installed
+but no usable device here".  ``auto`` tries ``gl``, ``cl`` then ``cpu`` (or ``$SATBAKE_BACKEND``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from satbake.errors import BackendUnavailable, SettingsError
+from satbake.sat import EncodingPlan, SatTable
+
+REGISTRY: dict[str, str] = {
+    "gl": "satbake.backends.gl:GLBackend",
+    "cl": "satbake.backends.cl:CLBackend",
+    "cpu": "satbake.backends.cpu:CPUBackend",
+}
+AUTO_ORDER = ("gl", "cl", "cpu")
+BACKEND_NAMES = ("auto", *REGISTRY)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """What every backend provides.  ``build`` must be safe to call many times per open backend."""
+
+    name: str
+
+    def device(self) -> str:
+        """Human-readable device string (renderer, platform, driver)."""
+        ...
+
+    def encodings(self) -> tuple[str, ...]:
+        """The SAT encodings this backend can build."""
+        ...
+
+    def build(self, image: np.ndarray, plan: EncodingPlan) -> SatTable:
+        """Build one table of a float32 C-contiguous ``[M, M, C]`` image."""
+        ...
+
+    def close(self) -> None:
+        """Release the context/queue; the backend is unusable afterwards."""
+        ...
+
+
+@dataclass(frozen=True)
+class BackendStatus:
+    """One row of ``satbake doctor``."""
+
+    name: str
+    available: bool
+    device: str
+    reason: str
+
+
+def _load(name: str) -> type:
+    module_name, _, attr = REGISTRY[name].partition(":")
+    return getattr(importlib.import_module(module_name), attr)
+
+
+def create(name: str) -> Backend:
+    """Instantiate backend ``name`` (not ``auto``); raises ImportError or BackendUnavailable."""
+    if name not in REGISTRY:
+        raise SettingsError(f"unknown backend {name!r}; expected one of {', '.join(BACKEND_NAMES)}")
+    backend: Backend = _load(name)()
+    return backend
+
+
+def resolve(name: str = "auto") -> Backend:
+    """Open the named backend, or for ``auto`` the first of gl, cl, cpu that really starts."""
+    if name == "auto":
+        name = os.environ.get("SATBAKE_BACKEND", "auto")
+    if name != "auto":
+        try:
+            return create(name)
+        except ImportError as exc:
+            raise BackendUnavailable(f"backend {name!r} is not installed: {exc}") from exc
+    reasons = []
+    for candidate in AUTO_ORDER:
+        try:
+            return create(candidate)
+        except (ImportError, BackendUnavailable) as exc:
+            reasons.append(f"{candidate}: {exc}")
+    raise BackendUnavailable("no backend could start: " + "; ".join(reasons))
+
+
+@contextmanager
+def open_backend(name: str = "auto") -> Iterator[Backend]:
+    """Context manager around :func:`resolve` that closes the backend afterwards."""
+    backend = resolve(name)
+    try:
+        yield backend
+    finally:
+        backend.close()
+
+
+def status() -> list[BackendStatus]:
+    """Probe every registered backend by creating it; for ``satbake doctor``."""
+    rows = []
+    for name in REGISTRY:
+        try:
+            backend = create(name)
+        except ImportError as exc:
+            rows.append(BackendStatus(name, False, "", f"not installed: {exc}"))
+            continue
+        except BackendUnavailable as exc:
+            rows.append(BackendStatus(name, False, "", str(exc)))
+            continue
+        try:
+            rows.append(BackendStatus(name, True, backend.device(), ""))
+        finally:
+            backend.close()
+    return rows

@@ -1,0 +1,213 @@
+"""The bake pipeline, top to bottom: probe -> faces -> tables -> files + manifest.
+
+``bake = write . tables . to_dual_paraboloid . load_probe``, with the backend opened around the
+table stage.  Everything is written into a staging folder that is renamed into place at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from satbake import __version__, backends
+from satbake.manifest import CONVENTION, MANIFEST_NAME, MANIFEST_VERSION, file_entry
+from satbake.paraboloid import FACE_NAMES, Faces, padding_for, to_dual_paraboloid
+from satbake.probe import Probe, load_probe
+from satbake.sat import SatTable, plan_encoding
+from satbake.settings import Settings
+from satbake.writers import staged_directory, write_exr, write_json
+
+
+def auto_face_size(probe: Probe) -> int:
+    """Largest power of two <= 4 / texel_angle, clamped to [64, 2048].
+
+    A face texel spans 4 / N radians at the face centre (its widest), so this gives about one face
+    texel per source texel there: 512 for a 1024 x 512 equirect (texel 2 pi / 1024).
+    """
+    target = 4.0 / max(probe.texel_angle, 1e-9)
+    return int(min(2048, max(64, 2 ** math.floor(math.log2(target)))))
+
+
+def face_layout(probe: Probe, settings: Settings) -> tuple[int, int, int]:
+    """(N, P, max_width) for this probe and settings."""
+    size = settings.face_size or auto_face_size(probe)
+    max_width = settings.max_width or max(1, size // 8)
+    padding = settings.padding
+    if padding is None:
+        padding = padding_for(max(settings.orders), max_width)
+    return size, padding, max_width
+
+
+def load(probe_path: str | Path, settings: Settings) -> Probe:
+    """Read the probe with the settings' reading options."""
+    return load_probe(
+        probe_path,
+        settings.projection,
+        layer=settings.layer,
+        rotate=settings.rotate,
+        flip_x=settings.flip_x,
+        input_colorspace=settings.input_colorspace,
+        working_space=settings.working_space,
+        ocio_config=settings.ocio_config,
+        allow_ldr=settings.allow_ldr,
+        sanitize=settings.sanitize,
+        keep_negative=settings.keep_negative,
+        max_bytes=settings.max_memory,
+    )
+
+
+def build_tables(
+    faces: Faces, settings: Settings, max_width: int, backend: backends.Backend
+) -> dict[tuple[int, int], SatTable]:
+    """Every requested order for both faces: {(order, face): table}."""
+    tables = {}
+    for order in settings.orders:
+        for face in (0, 1):
+            image = np.ascontiguousarray(faces.data[face])
+            plan = plan_encoding(image, order, settings.encoding, min(max_width, image.shape[0] // order))
+            tables[order, face] = backend.build(image, plan)
+    return tables
+
+
+def bake(probe_path: str | Path, out_dir: str | Path, **settings: Any) -> dict[str, Any]:
+    """Bake one probe into the folder ``out_dir`` (replaced atomically); returns the manifest.
+
+    ``settings`` are :class:`~satbake.settings.Settings` fields, or ``settings=Settings(...)``.
+    """
+    config = settings.pop("settings", None) or Settings.from_mapping(settings)
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    probe = load(probe_path, config)
+    timings["load"] = time.perf_counter() - start
+
+    size, padding, max_width = face_layout(probe, config)
+    t0 = time.perf_counter()
+    faces = to_dual_paraboloid(probe, size, padding, config.supersample)
+    timings["faces"] = time.perf_counter() - t0
+
+    tables: dict[tuple[int, int], SatTable] = {}
+    backend_info = {"name": "none", "device": ""}
+    if "sat" in config.outputs:
+        t0 = time.perf_counter()
+        with backends.open_backend(config.backend) as backend:
+            backend_info = {"name": backend.name, "device": backend.device()}
+            tables = build_tables(faces, config, max_width, backend)
+        timings["sat"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    files: list[dict[str, Any]] = []
+    with staged_directory(Path(out_dir)) as staging:
+        if "faces" in config.outputs:
+            files += _write_faces(staging, faces, probe, config)
+        for order in config.orders if tables else ():
+            files += _write_tables(staging, order, tables, config)
+        timings["write"] = time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - start
+        manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
+        write_json(staging / MANIFEST_NAME, manifest)
+    return manifest
+
+
+def _common_attributes(probe: Probe, faces: Faces) -> dict[str, Any]:
+    return {
+        "convention": CONVENTION,
+        "working_space": probe.working_space,
+        "face_size": faces.size,
+        "padding": faces.padding,
+    }
+
+
+def _write_faces(folder: Path, faces: Faces, probe: Probe, settings: Settings) -> list[dict[str, Any]]:
+    name = "faces.exr"
+    parts = [
+        (FACE_NAMES[f], faces.data[f], {**_common_attributes(probe, faces), "face": FACE_NAMES[f]})
+        for f in (0, 1)
+    ]
+    write_exr(folder / name, parts, settings.exr_compression)
+    shape = list(faces.data.shape[1:])
+    return [
+        file_entry("face", name, part=FACE_NAMES[f], face=FACE_NAMES[f], format="exr",
+                   pixel_type="float32", shape=shape)
+        for f in (0, 1)
+    ]
+
+
+def _write_tables(
+    folder: Path, order: int, tables: dict[tuple[int, int], SatTable], settings: Settings
+) -> list[dict[str, Any]]:
+    name = f"sat_order{order}.exr"
+    parts, entries = [], []
+    for f in (0, 1):
+        table = tables[order, f]
+        info = table.plan.manifest()
+        parts.append((FACE_NAMES[f], table.data, {"face": FACE_NAMES[f], **info}))
+        pixel_type = "uint32" if table.data.dtype == np.uint32 else "float32"
+        entries.append(
+            file_entry("sat", name, part=FACE_NAMES[f], face=FACE_NAMES[f], format="exr",
+                       pixel_type=pixel_type, shape=list(table.data.shape), **info)
+        )
+    write_exr(folder / name, [(n, _storable(d), a) for n, d, a in parts], settings.exr_compression)
+    return entries
+
+
+def _storable(data: np.ndarray) -> np.ndarray:
+    """EXR holds float32/half/uint32: a float64 reference table is written as float32."""
+    return data.astype(np.float32) if data.dtype == np.float64 else data
+
+
+def _manifest(
+    probe: Probe,
+    settings: Settings,
+    faces: Faces,
+    max_width: int,
+    backend_info: dict[str, str],
+    files: list[dict[str, Any]],
+    timings: dict[str, float],
+) -> dict[str, Any]:
+    skipped = [
+        {"what": kind, "why": "not requested in outputs"}
+        for kind in ("faces", "sat")
+        if kind not in settings.outputs
+    ]
+    return {
+        "satbake_version": __version__,
+        "manifest_version": MANIFEST_VERSION,
+        "convention": CONVENTION,
+        "input": {
+            "path": str(probe.path),
+            "sha256": probe.sha256,
+            "format": probe.file_format,
+            "projection": probe.projection,
+            "source_colorspace": probe.source_colorspace,
+            "report": _report_dict(probe),
+        },
+        "working_space": probe.working_space,
+        "ocio_config": probe.ocio_config,
+        "face_size": faces.size,
+        "padding": faces.padding,
+        "texels": faces.texels,
+        "max_width": max_width,
+        "supersample": faces.supersample,
+        "backend": backend_info,
+        "settings": settings.to_dict(),
+        "files": files,
+        "skipped": skipped,
+        "timings": {k: round(v, 6) for k, v in timings.items()},
+    }
+
+
+def _report_dict(probe: Probe) -> dict[str, Any]:
+    """The probe's validation report as JSON values (tuples as lists, non-finite floats as None)."""
+    out: dict[str, Any] = {}
+    for key, value in dataclasses.asdict(probe.report).items():
+        if isinstance(value, tuple):
+            value = list(value)
+        elif isinstance(value, float) and not math.isfinite(value):
+            value = None
+        out[key] = value
+    return out

@@ -1,0 +1,120 @@
+"""Dual-paraboloid geometry (conventions.md section 3) and the antialiased resampler."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from satbake import paraboloid as pb
+
+
+def _random_dirs(rng: np.random.Generator, n: int) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_direction_round_trip_and_unit_length(rng):
+    d = _random_dirs(rng, 10000)
+    face, s, t = pb.dir_to_face(d)
+    assert np.all(s * s + t * t <= 1 + 1e-12)
+    back = pb.face_to_dir(face, s, t)
+    assert np.max(np.abs(back - d)) < 1e-12
+    assert np.max(np.abs(np.linalg.norm(back, axis=1) - 1)) < 1e-12
+
+
+def test_axis_directions_land_where_the_convention_says():
+    """+Y is the front centre, -Y the back centre, +X / -Z the rim at s = 1 / t = -1."""
+    cases = {
+        (0, 1, 0): (pb.FRONT, 0, 0),
+        (0, -1, 0): (pb.BACK, 0, 0),
+        (1, 0, 0): (pb.FRONT, 1, 0),
+        (0, 0, -1): (pb.FRONT, 0, -1),
+        (0, 0, 1): (pb.FRONT, 0, 1),
+    }
+    for d, (face, s, t) in cases.items():
+        f, ss, tt = pb.dir_to_face(np.array(d, dtype=float))
+        assert (int(f), float(ss), float(tt)) == (face, s, t)
+
+
+def test_rim_is_a_common_seam(rng):
+    angle = rng.uniform(0, 2 * math.pi, 1000)
+    s, t = np.cos(angle), np.sin(angle)
+    assert np.max(np.abs(pb.face_to_dir(pb.FRONT, s, t) - pb.face_to_dir(pb.BACK, s, t))) < 1e-15
+
+
+def test_padding_is_the_inversion_into_the_other_face(rng):
+    """A front point beyond the rim is the back-face direction at (s, t) / r^2 (never a clamp)."""
+    s, t = rng.uniform(-1.6, 1.6, (2, 5000))
+    r2 = s * s + t * t
+    outside = r2 > 1.0
+    s, t, r2 = s[outside], t[outside], r2[outside]
+    for face, other in ((pb.FRONT, pb.BACK), (pb.BACK, pb.FRONT)):
+        direct = pb.face_to_dir(face, s, t)
+        inverted = pb.face_to_dir(other, s / r2, t / r2)
+        assert np.max(np.abs(direct - inverted)) < 1e-12
+        assert np.all(np.sign(direct[:, 1]) == (-1 if face == pb.FRONT else 1))
+
+
+def test_texel_grid_matches_the_convention():
+    size, pad = 8, 3
+    c = pb.coordinates(size, pad)
+    assert c.size == size + 2 * pad
+    assert c[pad] == pytest.approx(-1 + 1 / size) and c[pad + size - 1] == pytest.approx(1 - 1 / size)
+
+
+def test_solid_angles_are_exact():
+    """Closed forms of sat-math.md 7.2: the [-1,1]^2 square, the unit disc, and J itself."""
+    assert pb.texel_solid_angles(64, 0).sum() == pytest.approx(6.963358010936823, rel=1e-12)
+    disc = pb.disc_solid_angles(64, 4).sum()
+    assert disc == pytest.approx(2 * math.pi, rel=2e-7)  # rim texels: midpoint rule in s
+    omega = pb.texel_solid_angles(256, 0)
+    c = pb.coordinates(256, 0)
+    midpoint = pb.solid_angle_density(c[None, :], c[:, None]) * (2 / 256) ** 2
+    assert np.max(np.abs(omega / midpoint - 1)) < 1e-4  # midpoint rule error O(h^2 J'')
+
+
+class _Analytic:
+    """A radiance source given as a function of direction (no sampling of its own)."""
+
+    def __init__(self, fn, texel_angle=2 * math.pi / 1024):
+        self.fn, self.texel_angle = fn, texel_angle
+
+    def lookup(self, dirs):
+        return self.fn(dirs)
+
+
+def test_white_furnace_constant_source_gives_constant_faces():
+    source = _Analytic(lambda d: np.broadcast_to([0.2, 1.0, 7.5], d.shape).copy())
+    faces = pb.to_dual_paraboloid(source, 32)
+    assert np.array_equal(faces.data, np.broadcast_to(np.float32([0.2, 1.0, 7.5]), faces.data.shape))
+
+
+@pytest.mark.parametrize(
+    ("fn", "mean"),
+    [
+        (lambda d: np.repeat(1 + d[..., :1] ** 2, 3, -1), 4 / 3),
+        (lambda d: np.repeat(np.exp(4 * d[..., 2:3]), 3, -1), math.sinh(4) / 4),
+        (lambda d: np.repeat(np.where(d[..., 1:2] > 0.9, 50.0, 0.5), 3, -1), 0.5 + 49.5 * 0.05),
+    ],
+    ids=["x2", "exp-z", "cap"],
+)
+def test_resampling_conserves_energy(fn, mean):
+    """Texels average the source over their footprint in solid angle: the disc mean is kept."""
+    faces = pb.to_dual_paraboloid(_Analytic(fn), 64)
+    got = faces.mean_radiance()
+    assert np.max(np.abs(got / mean - 1)) < 1e-3, got
+
+
+def test_padding_holds_real_directions_not_clamped_values():
+    """A source bright only near -Y shows up in the front face's padding corners."""
+    source = _Analytic(lambda d: np.repeat(np.where(d[..., 1:2] < -0.5, 1.0, 0.0), 3, -1))
+    faces = pb.to_dual_paraboloid(source, 32, padding=20)
+    c = pb.coordinates(32, 20)
+    s, t = np.meshgrid(c, c)
+    y = pb.face_to_dir(pb.FRONT, s, t)[..., 1]
+    bright = faces.front[..., 0] > 0.99
+    dark = faces.front[..., 0] < 0.01
+    assert bright.any(), "the padding reaches -Y directions"
+    assert np.all(y[bright] < -0.45) and np.all(y[dark] > -0.55)

@@ -1,0 +1,153 @@
+"""The CPU reference tables and their filters against the float64 direct convolution."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from satbake import sat
+from tests import images
+
+
+def _table(image: np.ndarray, order: int, encoding: str, max_width: int) -> sat.SatTable:
+    plan = sat.plan_encoding(image, order, encoding, max_width)
+    return sat.SatTable(sat.reference_table(image, plan), plan)
+
+
+def _assert_within(measured: np.ndarray, bound: np.ndarray, what: str) -> None:
+    ok = ~np.isnan(bound)
+    worst = float(np.max(measured[ok] / np.maximum(bound[ok], 1e-300)))
+    assert worst <= 1.0, f"{what}: error reaches {worst:.3g} x its bound"
+
+
+@pytest.mark.parametrize("encoding", sat.ENCODINGS)
+@pytest.mark.parametrize("order", sat.ORDERS)
+@pytest.mark.parametrize("kind", ["lognormal", "sun", "constant", "checkerboard"])
+def test_filters_match_direct_convolution_within_error_bound(rng, encoding, order, kind):
+    """Any indexing, offset or decode mistake is an O(1) error, far above these bounds."""
+    image = images.adversarial(rng, 48)[kind]
+    table = _table(image, order, encoding, max_width=9)
+    for width in (1, 2, 5, 9):
+        got, ref = table.filter(width), sat.direct_filter(image, order, width)
+        assert np.array_equal(np.isnan(got), np.isnan(ref)), "NaN exactly where the kernel leaves"
+        # Tolerance: SatTable.error_bound - step/2 for wrap; gamma_(2nM+1) * (C_x C_y)^n |F - mu|
+        # through the |weights| of the read lattice for float tables (see its docstring).
+        bound = table.error_bound(width, image)
+        with np.errstate(invalid="ignore"):
+            _assert_within(np.abs(got - ref), bound, f"{encoding} n={order} w={width} {kind}")
+
+
+@pytest.mark.parametrize(("order", "width"), [(1, 3), (1, 9), (2, 5), (2, 9), (3, 9)])
+def test_float64_tables_agree_with_direct_convolution_to_1e12(rng, order, width):
+    """The float64 reference is exact enough to check GPU tables against: 1e-12 relative.
+
+    Model (sat-math.md 2.2): u64 * 4^n * max|S_n| / (w^(2n) F_min), measured 3-10x below.  On this
+    48^2 log-normal image it is < 1e-12 for these (order, width); narrower order-2/3 kernels reach
+    1e-11 / 1e-9 and are covered by the rigorous bound in the test above.
+    """
+    image = images.lognormal(rng, 48)
+    table = _table(image, order, "float64", max_width=9)
+    got, ref = table.filter(width), sat.direct_filter(image, order, width)
+    ok = ~np.isnan(ref)
+    rel = np.abs(got[ok] - ref[ok]) / ref[ok]
+    model = 4**order * sat.U64 * np.abs(table.data).max() / (width ** (2 * order) * ref[ok].min())
+    model += len(sat.kernel_1d(order, width)) ** 2 * sat.U64  # the direct convolution's own error
+    assert rel.max() <= min(model, 1e-12), f"max relative error {rel.max():.2e}, model {model:.2e}"
+
+
+@pytest.mark.parametrize("order", sat.ORDERS)
+def test_wrap_tables_equal_exact_integer_prefix_sums(rng, order):
+    """The wrap table is (C_x C_y)^n q modulo 2^bits exactly (checked with Python integers)."""
+    image = images.sun(12, peak=1e5)
+    image += images.lognormal(rng, 12)
+    plan = sat.plan_encoding(image, order, "wrap", max_width=3)
+    q = sat.quantise(image, plan)
+    table = sat.reference_table(image, plan)
+    exact = [[[int(q[j, i, c]) for i in range(12)] for j in range(12)] for c in range(3)]
+    for _ in range(order):
+        for grid in exact:
+            for j in range(12):
+                for i in range(12):
+                    grid[j][i] += (grid[j - 1][i] if j else 0) + (grid[j][i - 1] if i else 0)
+                    grid[j][i] -= grid[j - 1][i - 1] if i and j else 0
+    modulus = 2**plan.bits
+    stored = table.astype(object)
+    for c in range(3):
+        for j in range(12):
+            for i in range(12):
+                value = sum(int(stored[j, i, c, k]) << (32 * k) for k in range(plan.limbs))
+                assert value == exact[c][j][i] % modulus
+
+
+@pytest.mark.parametrize("encoding", sat.ENCODINGS)
+@pytest.mark.parametrize("order", sat.ORDERS)
+def test_white_furnace_constant_in_constant_out(encoding, order):
+    """A constant face filters to the same constant at every width (offset = the constant)."""
+    image = images.constant(40, 0.3)
+    table = _table(image, order, encoding, max_width=7)
+    for width in (1, 4, 7):
+        got = table.filter(width)
+        ok = ~np.isnan(got)
+        # |G| = |F - mu| = 0 up to float32(mu) rounding: bound u32 * 0.3 per texel through 4^n / w^2n.
+        assert np.max(np.abs(got[ok] - np.float64(np.float32(0.3)))) <= 1e-6 * 0.3
+
+
+def test_sample_with_per_texel_widths_equals_filter(rng):
+    image = images.lognormal(rng, 40)
+    table = _table(image, 2, "wrap", max_width=8)
+    j, i = rng.integers(10, 30, (2, 200))
+    widths = rng.integers(1, 9, 200)
+    got = table.sample(j, i, widths)
+    for w in np.unique(widths):
+        sel = widths == w
+        assert np.array_equal(got[sel], table.filter(int(w))[j[sel], i[sel]])
+
+
+def test_wrap_refuses_widths_beyond_its_overflow_budget(rng):
+    table = _table(images.lognormal(rng, 32), 2, "wrap", max_width=5)
+    with pytest.raises(ValueError, match="max_width"):
+        table.filter(6)
+
+
+def test_wrap_step_is_a_power_of_two_and_every_filter_result_fits():
+    """Soundness of wrap-around (sat-math.md 3.2): each unnormalised result must fit in bits - 1.
+
+    Checked directly: the largest |sum K (x) K q| over all texels and widths <= max_width, from a
+    float64 direct convolution of q (relative error ~1e-13, far inside the factor-2 margin).
+    """
+    image = images.sun(64, peak=1e6)
+    image[5:9, 40:50] = 3e4
+    for order in sat.ORDERS:
+        plan = sat.plan_encoding(image, order, "wrap", max_width=16)
+        assert plan.step is not None
+        assert all(step == 2.0 ** round(math.log2(step)) for step in plan.step)
+        q = sat.quantise(image, plan).astype(np.float64)
+        for width in range(1, 17):
+            if order * (width - 1) % 2:
+                continue  # centred by averaging two anchors; each anchor is an even-h case too
+            result = np.abs(sat.direct_filter(q, order, width)) * width ** (2 * order)
+            assert np.nanmax(result) < 2.0 ** (plan.bits - 1), f"n={order} w={width} overflows"
+
+
+@pytest.mark.parametrize("order", sat.ORDERS)
+@pytest.mark.parametrize("width", [1, 2, 3, 6])
+def test_centred_kernel_is_normalised_symmetric_with_box_variance(order, width):
+    taps = sat.kernel_1d(order, width)
+    x = np.arange(len(taps)) - (len(taps) - 1) / 2
+    assert abs(taps.sum() - 1) < 1e-15
+    assert np.allclose(taps, taps[::-1], rtol=0, atol=1e-16)
+    extra = 0.25 if order * (width - 1) % 2 else 0.0  # the [1/2, 1/2] centring average
+    assert abs(np.sum(taps * x * x) - (order * (width**2 - 1) / 12 + extra)) < 1e-12
+
+
+def test_paper_encoding_fails_where_the_design_says_and_wrap_does_not(rng):
+    """The measured motivation (sat-math.md 2.5): order 3, 1e6 sun, small kernel."""
+    image = images.sun(64, peak=1e6)
+    ref = sat.direct_filter(image, 3, 3)
+    ok = ~np.isnan(ref)
+    paper = _table(image, 3, "paper", 3).filter(3)
+    wrap = _table(image, 3, "wrap", 3).filter(3)
+    assert np.max(np.abs(paper[ok] - ref[ok]) / ref[ok]) > 1.0
+    assert np.max(np.abs(wrap[ok] - ref[ok]) / ref[ok]) < 1e-9
