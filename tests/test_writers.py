@@ -1,0 +1,74 @@
+"""EXR round trips, JSON writes and atomic output folders."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from satbake import writers
+from satbake.errors import OutputError
+
+
+def test_multipart_exr_round_trips_floats_limbs_and_attributes(tmp_path, rng):
+    faces = rng.random((2, 8, 8, 3)).astype(np.float32)
+    limbs = rng.integers(0, 2**32, (8, 8, 3, 4), dtype=np.uint64).astype(np.uint32)
+    path = tmp_path / "t.exr"
+    writers.write_exr(
+        path,
+        [("front", faces[0], {"face": "front", "offset": [1.5, 2.0]}), ("back", limbs, {"bits": 128})],
+    )
+    back = writers.read_exr_parts(path)
+    assert set(back) == {"front", "back"}
+    assert np.array_equal(back["front"][0], faces[0])
+    assert back["front"][1] == {"face": "front", "offset": "[1.5, 2.0]"}
+    assert back["back"][0].dtype == np.uint32 and np.array_equal(back["back"][0], limbs)
+
+
+def test_written_exr_is_readable_by_openimageio(tmp_path, rng):
+    """An independent reader (OIIO) sees the same pixels and part names."""
+    import OpenImageIO as oiio
+
+    data = rng.random((6, 5, 3)).astype(np.float32)
+    path = tmp_path / "f.exr"
+    writers.write_exr(path, [("front", data, {}), ("back", data * 2, {})])
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        assert np.array_equal(inp.read_image(0, 0, 0, 3, oiio.FLOAT), data)
+        assert inp.seek_subimage(1, 0) and inp.spec().getattribute("name") == "back"
+        assert np.array_equal(inp.read_image(1, 0, 0, 3, oiio.FLOAT), data * 2)
+    finally:
+        inp.close()
+
+
+def test_staged_directory_appears_only_when_complete(tmp_path):
+    dest = tmp_path / "out" / "probe"
+    with writers.staged_directory(dest) as staging:
+        (staging / "a.txt").write_text("x")
+        assert not dest.exists(), "nothing visible under the final name while writing"
+    assert (dest / "a.txt").read_text() == "x"
+    assert [p.name for p in dest.parent.iterdir()] == ["probe"], "no staging leftovers"
+
+
+def test_staged_directory_failure_leaves_nothing_and_keeps_the_old_result(tmp_path):
+    dest = tmp_path / "new" / "probe"
+    with pytest.raises(RuntimeError), writers.staged_directory(dest) as staging:
+        (staging / "half.exr").write_text("partial")
+        raise RuntimeError("disk full")
+    assert not (tmp_path / "new").exists(), "a folder the failed bake created is removed"
+    old = tmp_path / "old"
+    with writers.staged_directory(old) as staging:
+        (staging / "v").write_text("1")
+    with pytest.raises(RuntimeError), writers.staged_directory(old) as staging:
+        (staging / "v").write_text("2")
+        raise RuntimeError("boom")
+    assert (old / "v").read_text() == "1"
+    assert os.listdir(tmp_path) == ["old"]
+
+
+def test_write_json_reports_the_file_on_failure(tmp_path):
+    missing = tmp_path / "no-such-folder" / "m.json"
+    with pytest.raises(OutputError, match="m.json"):
+        writers.write_json(missing, {"a": 1})
