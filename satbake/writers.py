@@ -129,6 +129,9 @@ def staged_directory(destination: Path) -> Iterator[Path]:
         raise OutputError(f"{parent}: cannot create output folder: {exc.strerror or exc}") from exc
     try:
         yield staging
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(staging, 0o777 & ~umask)  # mkdtemp makes it 0700; the result is an ordinary folder
         if destination.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{destination.name}.", suffix=".old", dir=parent))
             os.replace(destination, old / "previous")

@@ -8,6 +8,7 @@ Subcommands: ``bake`` (probes -> output folders), ``info`` (what a probe file ho
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Sequence
 
@@ -31,6 +32,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _LowerLevelFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        record.levelname = record.levelname.lower()
+        return super().format(record)
+
+
+def _configure_logging(quiet: bool) -> None:
+    """Library warnings (e.g. an assumed colour space) as ``satbake: warning: ...`` on stderr."""
+    logger = logging.getLogger("satbake")
+    logger.handlers.clear()
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_LowerLevelFormatter("satbake: %(levelname)s: %(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(logging.ERROR if quiet else logging.WARNING)
+    logger.propagate = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (never raises for user errors)."""
     from satbake.errors import SatbakeError
@@ -40,6 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on usage errors, 0 on --help
         return int(exc.code or 0)
+    _configure_logging(quiet=getattr(args, "quiet", False))
     try:
         code: int = args.run(args)
         return code
