@@ -41,8 +41,8 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:
-    from satbake.pipeline import bake
     from satbake.paraboloid import Faces, to_dual_paraboloid
+    from satbake.pipeline import bake
     from satbake.probe import Probe, load_probe
     from satbake.sat import SatTable, build_sat
     from satbake.settings import Settings

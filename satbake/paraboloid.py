@@ -8,10 +8,11 @@ Convention (``docs/conventions.md`` section 3, the contract with engines)::
     r2 = s^2 + t^2; the rim r = 1 is the horizon, common to both faces.
 
 Each face is ``M = N + 2P`` texels a side; texel (column i, row j) has its centre at
-``s = 2 (i - P + 1/2) / N - 1``, ``t = 2 (j - P + 1/2) / N - 1``; arrays are ``[face, j, i, channel]``
-with face 0 = front, 1 = back.  The inverse formulas hold for every (s, t), and for r > 1 they give
-the direction in the other hemisphere whose coordinates there are (s, t) / r2: evaluating them on
-the padding fills it with real directions (inversion through the rim), never by clamping.
+``s = 2 (i - P + 1/2) / N - 1``, ``t = 2 (j - P + 1/2) / N - 1``; arrays are
+``[face, j, i, channel]`` with face 0 = front, 1 = back.  The inverse formulas hold for every
+(s, t), and for r > 1 they give the direction in the other hemisphere whose coordinates there
+are (s, t) / r2: evaluating them on the padding fills it with real directions (inversion through
+the rim), never by clamping.
 
 Solid angle per unit (s, t) area: ``J = 4 / (1 + r2)^2``; exact per texel through the closed-form
 antiderivative of sat-math.md section 7.2.
@@ -106,7 +107,8 @@ def disc_solid_angles(size: int, padding: int, samples: int = 256) -> np.ndarray
     The two faces' discs tile the sphere exactly once (summing both gives 4 pi), so
     ``sum(L * disc_solid_angles) / (4 pi)`` over both faces is the sphere's mean radiance.
     Texels wholly inside are exact; texels cut by the rim integrate J exactly along t (clipped
-    to the disc) and by the midpoint rule over ``samples`` strips along s (about 1e-7 relative in all at N = 64).
+    to the disc) and by the midpoint rule over ``samples`` strips along s (about 1e-7 relative
+    in all at N = 64).
     """
     full = texel_solid_angles(size, padding)
     c = coordinates(size, padding)
@@ -154,7 +156,7 @@ class Faces:
         return self.size + 2 * self.padding
 
     def mean_radiance(self) -> np.ndarray:
-        """Solid-angle-weighted mean radiance over the sphere from the two unit discs, float64 [3]."""
+        """Solid-angle-weighted mean radiance of the sphere from the two unit discs, float64 [3]."""
         weights = disc_solid_angles(self.size, self.padding)
         total = sum(
             np.einsum("ji,jic->c", weights, self.data[f].astype(np.float64)) for f in (0, 1)
@@ -193,8 +195,8 @@ def to_dual_paraboloid(
     c = coordinates(size, pad)
     m = c.size
     sub = ((np.arange(k) + 0.5) / k - 0.5) * (2.0 / size)
-    sub_t, sub_s = np.meshgrid(sub, sub, indexing="ij")
-    sub_s, sub_t = sub_s.ravel(), sub_t.ravel()
+    grid_t, grid_s = np.meshgrid(sub, sub, indexing="ij")
+    sub_s, sub_t = grid_s.ravel(), grid_t.ravel()
     out = np.empty((2, m, m, 3), dtype=np.float32)
     jj, ii = np.divmod(np.arange(m * m), m)
     for face in (FRONT, BACK):

@@ -6,23 +6,24 @@ Definitions (``docs/conventions.md`` section 4, ``docs/encodings.md``):
 * ``S_1[j, i] = sum_{j' <= j, i' <= i} G[j', i']`` (inclusive) with ``G = F - mu`` for a per-channel
   offset ``mu``; ``S_n`` applies the same 2-D prefix sum to ``S_{n-1}``.  Reads at negative indices
   are 0 (the image is zero-extended), which the padding of the faces keeps the filters from needing.
-* The order-``n`` filter of integer width ``w`` is the n-fold convolution of a ``w``-tap box per axis
-  (box, tent, quadratic B-spline), read as ``(n+1)^2`` taps of ``S_n`` spaced ``w`` apart with weights
-  ``(-1)^(k+l) C(n,k) C(n,l)``, divided by ``w^(2n)``, plus ``mu``.
-* The 1-D footprint of an anchor ``a`` is the ``n(w-1)+1`` taps ``[a - n(w-1), a]``.  A filter *centred*
-  at texel ``i`` uses the anchor ``a = i + n(w-1)/2`` when ``n(w-1)`` is even; when it is odd the two
-  anchors ``i + (n(w-1) -+ 1)/2`` are averaged, i.e. the kernel is additionally convolved with
-  ``[1/2, 1/2]`` so that it stays centred (``kernel_1d`` gives the exact taps).
+* The order-``n`` filter of integer width ``w`` is the n-fold convolution of a ``w``-tap box per
+  axis (box, tent, quadratic B-spline), read as ``(n+1)^2`` taps of ``S_n`` spaced ``w`` apart with
+  weights ``(-1)^(k+l) C(n,k) C(n,l)``, divided by ``w^(2n)``, plus ``mu``.
+* The 1-D footprint of an anchor ``a`` is the ``n(w-1)+1`` taps ``[a - n(w-1), a]``.  A filter
+  *centred* at texel ``i`` uses the anchor ``a = i + n(w-1)/2`` when ``n(w-1)`` is even; when it is
+  odd the two anchors ``i + (n(w-1) -+ 1)/2`` are averaged, i.e. the kernel is additionally
+  convolved with ``[1/2, 1/2]`` so that it stays centred (``kernel_1d`` gives the exact taps).
 
 Encodings (what a table stores):
 
 ``float64``  float64 table of ``F - mu`` (mu = face mean per channel).  The CPU reference.
 ``paper``    float32 table of ``F - mu``, mu the face mean rounded to float32: the paper's method
              (Hensley et al. 2005, offset SATs), kept as the baseline.
-``wrap``     integer table with wrap-around arithmetic (sat-math.md section 3): ``q = rint(F / step) - m``
-             (``step`` a power of two, ``m = rint(mu / step)``) summed modulo ``2^bits``; 64 bits for
-             orders 1-2, 128 bits for order 3.  Exact and bit-identical on every backend; the only
-             error is quantisation, ``|F_hat - F| <= step / 2``.  Stored as little-endian uint32 limbs
+``wrap``     integer table with wrap-around arithmetic (sat-math.md section 3):
+             ``q = rint(F / step) - m`` (``step`` a power of two, ``m = rint(mu / step)``) summed
+             modulo ``2^bits``; 64 bits for orders 1-2, 128 bits for order 3.  Exact and
+             bit-identical on every backend; the only error is quantisation,
+             ``|F_hat - F| <= step / 2``.  Stored as little-endian uint32 limbs
              ``[M, M, C, bits / 32]``.
 """
 
@@ -168,7 +169,9 @@ def plan_encoding(
     if encoding == "float64":
         return EncodingPlan(encoding, order, mean, max_width=w_max)
     if encoding == "paper":
-        return EncodingPlan(encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max)
+        return EncodingPlan(
+            encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max
+        )
     return _plan_wrap(data, mean, order, w_max)
 
 
@@ -238,7 +241,7 @@ def _limbs_normalise(limbs: np.ndarray) -> np.ndarray:
 def _int_to_limbs(q: np.ndarray, limbs: int) -> np.ndarray:
     """Two's-complement uint32 limbs (in uint64 carriers) of int64 values, sign-extended."""
     u = q.astype(np.int64).view(np.uint64)
-    out = np.zeros(q.shape + (limbs,), dtype=np.uint64)
+    out = np.zeros((*q.shape, limbs), dtype=np.uint64)
     out[..., 0] = u & np.uint64(0xFFFFFFFF)
     out[..., 1] = u >> np.uint64(32)
     if limbs > 2:
@@ -269,7 +272,7 @@ def reference_table(image: np.ndarray, plan: EncodingPlan) -> np.ndarray:
     q = quantise(image, plan)
     if plan.bits == 64:
         table = _prefix_2d(q.view(np.uint64), order)
-        return table.view(np.uint32).reshape(q.shape + (2,))
+        return table.view(np.uint32).reshape((*q.shape, 2))
     table = _prefix_2d_limbs(_int_to_limbs(q, plan.limbs), order)
     return table.astype(np.uint32)
 
@@ -298,8 +301,8 @@ def _combine_wrap(reads: Sequence[tuple[int, np.ndarray]], limbs: int) -> np.nda
     if limbs == 2:
         acc = np.zeros(reads[0][1].shape[:-1], dtype=np.uint64)
         for coef, limb in reads:
-            value = np.ascontiguousarray(limb).view(np.uint64)[..., 0]
-            acc += np.uint64(coef % 2**64) * value
+            word = np.ascontiguousarray(limb).view(np.uint64)[..., 0]
+            acc += np.uint64(coef % 2**64) * word
         return acc.view(np.int64).astype(np.float64)
     pos = np.zeros(reads[0][1].shape, dtype=np.uint64)
     neg = np.zeros_like(pos)
@@ -331,8 +334,8 @@ def _limbs_negate(limbs: np.ndarray) -> np.ndarray:
 class SatTable:
     """One summed-area table of one image (a face), as built by a backend.
 
-    ``data`` is the raw table (see :func:`reference_table` for dtypes and shapes); ``plan`` holds the
-    offsets and quantisation.  :meth:`filter` and :meth:`sample` evaluate filters in float64.
+    ``data`` is the raw table (see :func:`reference_table` for dtypes and shapes); ``plan`` holds
+    the offsets and quantisation.  :meth:`filter` and :meth:`sample` evaluate filters in float64.
     """
 
     data: np.ndarray
@@ -401,14 +404,14 @@ class SatTable:
         """
         rows, cols = np.broadcast_arrays(np.asarray(rows), np.asarray(cols))
         widths = np.broadcast_to(np.asarray(width, dtype=np.int64), rows.shape)
-        out = np.empty(rows.shape + (self.channels,), dtype=np.float64)
+        out = np.empty((*rows.shape, self.channels), dtype=np.float64)
         for w in np.unique(widths):
             sel = widths == w
             w_int = int(w)
             self._check_width(w_int)
             r, cc = rows[sel], cols[sel]
             anchors = _anchors(self.order, w_int)
-            acc = np.zeros(r.shape + (self.channels,), dtype=np.float64)
+            acc = np.zeros((*r.shape, self.channels), dtype=np.float64)
             for dy in anchors:
                 for dx in anchors:
                     acc += self._combination(r + dy, cc + dx, w_int)
@@ -435,8 +438,8 @@ class SatTable:
     def error_bound(self, width: int, image: np.ndarray | None = None) -> np.ndarray:
         """Per-texel bound on ``|filter(width) - direct_filter(image, order, width)|``.
 
-        ``wrap``: ``step / 2`` (quantisation of each input texel, averaged by a positive kernel) plus
-        the float64 decode.  Float encodings: every sum is bounded, for any summation order, by
+        ``wrap``: ``step / 2`` (quantisation of each input texel, averaged by a positive kernel)
+        plus the float64 decode.  Float encodings: every sum is bounded, for any summation order, by
         ``gamma_k sum |terms|`` (Higham 2002, 4.2), so each stored entry is off by at most
         ``gamma_(2 n M + 1) A`` with ``A = (C_x C_y)^n |F - mu|``; the signed read combination adds
         these with weights |c| (sum 4^n) and the float64 evaluation adds ``gamma_((n+1)^2)`` of the
@@ -458,12 +461,12 @@ class SatTable:
             SatTable(np.abs(self.data.astype(np.float64)), stored.plan), width
         )
         scale = float(width) ** (-2 * n)
-        bound = (gamma(2 * n * m + 1, u) * absolute + gamma((n + 1) ** 2 + 2, U64) * table_abs)
+        bound = gamma(2 * n * m + 1, u) * absolute + gamma((n + 1) ** 2 + 2, U64) * table_abs
         return bound * scale + 4 * U64 * np.abs(self.plan.offset)
 
 
 def _abs_combination(table: SatTable, width: int) -> np.ndarray:
-    """``sum |c_k c_l| T[reads]`` at every texel (averaged over anchors like the filter), float64."""
+    """``sum |c_k c_l| T[reads]`` at every texel (anchors averaged as in the filter), float64."""
     n = table.order
     c = np.abs(lattice_weights(n))
     j, i = np.mgrid[0 : table.size, 0 : table.size]

@@ -62,7 +62,9 @@ class Settings:
             raise SettingsError(f"orders must be a non-empty subset of {ORDERS}, not {self.orders}")
         object.__setattr__(self, "orders", tuple(sorted(set(self.orders))))
         if self.encoding not in ENCODINGS:
-            raise SettingsError(f"encoding must be one of {', '.join(ENCODINGS)}, not {self.encoding!r}")
+            raise SettingsError(
+                f"encoding must be one of {', '.join(ENCODINGS)}, not {self.encoding!r}"
+            )
         if self.face_size is not None and not 4 <= self.face_size <= 16384:
             raise SettingsError(f"face_size must be in [4, 16384], not {self.face_size}")
         if self.max_width is not None and self.max_width < 1:

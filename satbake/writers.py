@@ -101,7 +101,7 @@ def read_exr_parts(path: Path) -> dict[str, tuple[np.ndarray, dict[str, Any]]]:
 
 
 def write_json(path: Path, data: Any) -> None:
-    """Write JSON (sorted keys, 2-space indent, trailing newline) to a temporary name, then rename."""
+    """Write JSON (sorted keys, indent 2, final newline) to a temporary name, then rename it."""
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
@@ -124,7 +124,9 @@ def staged_directory(destination: Path) -> Iterator[Path]:
     created = [p for p in (parent, *parent.parents) if not p.exists()]
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{destination.name}.", suffix=".partial", dir=parent))
+        staging = Path(
+            tempfile.mkdtemp(prefix=f".{destination.name}.", suffix=".partial", dir=parent)
+        )
     except OSError as exc:
         raise OutputError(f"{parent}: cannot create output folder: {exc.strerror or exc}") from exc
     try:

@@ -41,15 +41,37 @@ def _table_from_files(folder, entry):
 
 @pytest.mark.parametrize("probe", shared_probes(), ids=lambda p: p.stem)
 def test_bake_shared_probe_writes_decodable_faces_tables_and_manifest(tmp_path, probe, capsys):
-    code = main(["bake", str(probe), "-o", str(tmp_path), "--face-size", "64", "--orders", "1,2,3",
-                 "--backend", "cpu", "--json"])
+    code = main(
+        [
+            "bake",
+            str(probe),
+            "-o",
+            str(tmp_path),
+            "--face-size",
+            "64",
+            "--orders",
+            "1,2,3",
+            "--backend",
+            "cpu",
+            "--json",
+        ]
+    )
     assert code == exitcodes.OK
     summary = json.loads(capsys.readouterr().out)
     assert summary["results"][0]["ok"]
     folder = tmp_path / probe.stem
     manifest = read_manifest(folder)
-    for key in ("satbake_version", "input", "convention", "working_space", "face_size", "padding",
-                "files", "skipped", "timings"):
+    for key in (
+        "satbake_version",
+        "input",
+        "convention",
+        "working_space",
+        "face_size",
+        "padding",
+        "files",
+        "skipped",
+        "timings",
+    ):
         assert key in manifest
     assert manifest["convention"] == "satbake-dp-y/1" and manifest["face_size"] == 64
     assert len(manifest["input"]["sha256"]) == 64
@@ -82,13 +104,31 @@ def test_bright_directions_land_where_the_convention_says(tmp_path):
     j, i = np.mgrid[0:h, 0:w]
     theta, phi = np.pi * (j + 0.5) / h, 2 * np.pi * ((i + 0.5) / w - 0.5)
     d = np.stack([np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)], -1)
-    cases = {"px": ([1, 0, 0], 0, (1.0, 0.0)), "py": ([0, 1, 0], 0, (0.0, 0.0)),
-             "nz": ([0, 0, -1], 0, (0.0, -1.0)), "ny": ([0, -1, 0], 1, (0.0, 0.0))}
+    cases = {
+        "px": ([1, 0, 0], 0, (1.0, 0.0)),
+        "py": ([0, 1, 0], 0, (0.0, 0.0)),
+        "nz": ([0, 0, -1], 0, (0.0, -1.0)),
+        "ny": ([0, -1, 0], 1, (0.0, 0.0)),
+    }
     for name, (axis, face, (s, t)) in cases.items():
         image = 100.0 * np.exp(40.0 * (d @ np.array(axis, float) - 1.0))[..., None]  # peaked
         _write_equirect(tmp_path / f"{name}.exr", np.repeat(image, 3, -1))
-        assert main(["bake", str(tmp_path / f"{name}.exr"), "-o", str(tmp_path / "out"),
-                     "--face-size", "64", "--outputs", "faces", "-q"]) == 0
+        assert (
+            main(
+                [
+                    "bake",
+                    str(tmp_path / f"{name}.exr"),
+                    "-o",
+                    str(tmp_path / "out"),
+                    "--face-size",
+                    "64",
+                    "--outputs",
+                    "faces",
+                    "-q",
+                ]
+            )
+            == 0
+        )
         data, _ = read_exr_parts(tmp_path / "out" / name / "faces.exr")[("front", "back")[face]]
         manifest = read_manifest(tmp_path / "out" / name)
         n, p = manifest["face_size"], manifest["padding"]
@@ -146,8 +186,12 @@ def test_every_bad_input_exits_3_with_one_line_naming_the_file_and_leaves_nothin
 
 def test_nan_probe_bakes_with_sanitize_and_reports_the_count(tmp_path):
     path = _bad_inputs(tmp_path)[-1]
-    assert main(["bake", str(path), "-o", str(tmp_path / "o"), "--face-size", "16", "--sanitize",
-                 "-q"]) == 0
+    assert (
+        main(
+            ["bake", str(path), "-o", str(tmp_path / "o"), "--face-size", "16", "--sanitize", "-q"]
+        )
+        == 0
+    )
     report = read_manifest(tmp_path / "o" / "nan")["input"]["report"]
     assert report["nonfinite_count"] == 3 and report["sanitized"]
 
@@ -155,8 +199,18 @@ def test_nan_probe_bakes_with_sanitize_and_reports_the_count(tmp_path):
 def test_one_bad_probe_does_not_stop_the_others(tmp_path, capsys):
     bad = tmp_path / "empty.exr"
     bad.write_bytes(b"")
-    code = main(["bake", str(bad), str(EXAMPLE_PROBE), "-o", str(tmp_path / "o"),
-                 "--face-size", "16", "--json"])
+    code = main(
+        [
+            "bake",
+            str(bad),
+            str(EXAMPLE_PROBE),
+            "-o",
+            str(tmp_path / "o"),
+            "--face-size",
+            "16",
+            "--json",
+        ]
+    )
     assert code == exitcodes.PARTIAL
     results = json.loads(capsys.readouterr().out)["results"]
     assert [r["ok"] for r in results] == [False, True]
@@ -166,5 +220,7 @@ def test_one_bad_probe_does_not_stop_the_others(tmp_path, capsys):
 
 def test_usage_errors_exit_2(tmp_path, capsys):
     assert main(["bake", str(EXAMPLE_PROBE)]) == exitcodes.USAGE  # no -o
-    assert main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--orders", "4"]) == exitcodes.USAGE
+    assert (
+        main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--orders", "4"]) == exitcodes.USAGE
+    )
     assert "orders" in capsys.readouterr().err

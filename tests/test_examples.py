@@ -24,7 +24,8 @@ def test_example_runs(example: Path, tmp_path):
         satbake_cli.chmod(0o755)
     env["SATBAKE"] = str(satbake_cli)
     cmd = ["bash", str(example)] if example.suffix == ".sh" else [sys.executable, str(example)]
-    result = subprocess.run([*cmd, str(tmp_path / "out")], env=env, capture_output=True, text=True,
-                            timeout=300)
+    result = subprocess.run(
+        [*cmd, str(tmp_path / "out")], env=env, capture_output=True, text=True, timeout=300
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip(), "an example says what it did"

@@ -61,7 +61,9 @@ def test_texel_grid_matches_the_convention():
     size, pad = 8, 3
     c = pb.coordinates(size, pad)
     assert c.size == size + 2 * pad
-    assert c[pad] == pytest.approx(-1 + 1 / size) and c[pad + size - 1] == pytest.approx(1 - 1 / size)
+    assert c[pad] == pytest.approx(-1 + 1 / size) and c[pad + size - 1] == pytest.approx(
+        1 - 1 / size
+    )
 
 
 def test_solid_angles_are_exact():
@@ -88,7 +90,9 @@ class _Analytic:
 def test_white_furnace_constant_source_gives_constant_faces():
     source = _Analytic(lambda d: np.broadcast_to([0.2, 1.0, 7.5], d.shape).copy())
     faces = pb.to_dual_paraboloid(source, 32)
-    assert np.array_equal(faces.data, np.broadcast_to(np.float32([0.2, 1.0, 7.5]), faces.data.shape))
+    assert np.array_equal(
+        faces.data, np.broadcast_to(np.float32([0.2, 1.0, 7.5]), faces.data.shape)
+    )
 
 
 @pytest.mark.parametrize(

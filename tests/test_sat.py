@@ -90,7 +90,7 @@ def test_white_furnace_constant_in_constant_out(encoding, order):
     for width in (1, 4, 7):
         got = table.filter(width)
         ok = ~np.isnan(got)
-        # |G| = |F - mu| = 0 up to float32(mu) rounding: bound u32 * 0.3 per texel through 4^n / w^2n.
+        # |G| = |F - mu| = 0 up to float32(mu) rounding: u32 * 0.3 per texel through 4^n / w^2n.
         assert np.max(np.abs(got[ok] - np.float64(np.float32(0.3)))) <= 1e-6 * 0.3
 
 

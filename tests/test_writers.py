@@ -17,7 +17,10 @@ def test_multipart_exr_round_trips_floats_limbs_and_attributes(tmp_path, rng):
     path = tmp_path / "t.exr"
     writers.write_exr(
         path,
-        [("front", faces[0], {"face": "front", "offset": [1.5, 2.0]}), ("back", limbs, {"bits": 128})],
+        [
+            ("front", faces[0], {"face": "front", "offset": [1.5, 2.0]}),
+            ("back", limbs, {"bits": 128}),
+        ],
     )
     back = writers.read_exr_parts(path)
     assert set(back) == {"front", "back"}
@@ -70,5 +73,5 @@ def test_staged_directory_failure_leaves_nothing_and_keeps_the_old_result(tmp_pa
 
 def test_write_json_reports_the_file_on_failure(tmp_path):
     missing = tmp_path / "no-such-folder" / "m.json"
-    with pytest.raises(OutputError, match="m.json"):
+    with pytest.raises(OutputError, match=r"m\.json"):
         writers.write_json(missing, {"a": 1})

@@ -2,7 +2,8 @@
 
 Subcommands: ``bake`` (probes -> output folders), ``info`` (what a probe file holds),
 ``doctor`` (versions and backends on this machine).  Errors a user can cause print one line
-``satbake: error: <file>: <problem>`` on stderr and exit non-zero (see :mod:`satbake_cli.exitcodes`).
+``satbake: error: <file>: <problem>`` on stderr and exit non-zero
+(see :mod:`satbake_cli.exitcodes`).
 """
 
 from __future__ import annotations

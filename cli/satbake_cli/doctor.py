@@ -1,4 +1,4 @@
-"""``satbake doctor``: library versions and every backend with its device, or why it is unavailable."""
+"""``satbake doctor``: library versions and each backend: its device, or why it cannot start."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from satbake import __version__, backends
 
     rows = backends.status()
-    report = {
+    report: dict[str, Any] = {
         "satbake": __version__,
         "python": sys.version.split()[0],
         "platform": platform.platform(),
