@@ -224,3 +224,37 @@ def test_usage_errors_exit_2(tmp_path, capsys):
         main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--orders", "4"]) == exitcodes.USAGE
     )
     assert "orders" in capsys.readouterr().err
+
+
+def test_white_furnace_through_the_whole_pipeline(tmp_path):
+    """Constant probe -> constant faces -> every table filters back to the constant."""
+    _write_equirect(tmp_path / "grey.exr", np.full((32, 64, 3), 0.625, np.float32))
+    assert (
+        main(
+            [
+                "bake",
+                str(tmp_path / "grey.exr"),
+                "-o",
+                str(tmp_path / "o"),
+                "--face-size",
+                "32",
+                "--orders",
+                "1,2,3",
+                "--backend",
+                "cpu",
+                "-q",
+            ]
+        )
+        == 0
+    )
+    folder = tmp_path / "o" / "grey"
+    manifest = read_manifest(folder)
+    faces = read_exr_parts(folder / "faces.exr")
+    assert all(np.all(data == np.float32(0.625)) for data, _ in faces.values())
+    for entry in entries(manifest, "sat"):
+        table = _table_from_files(folder, entry)
+        for width in (1, 3, 4):
+            got = table.filter(width)
+            ok = ~np.isnan(got)
+            # the offset is the constant itself: only the float64 decode remains (8 u64 |F|)
+            assert np.max(np.abs(got[ok] - 0.625)) <= 8 * sat.U64 * 0.625 * 2, entry
