@@ -9,16 +9,18 @@ cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
 VENV=${SATBAKE_VENV:-.venv}
 
+# System packages: Mesa's EGL + llvmpipe for the gl backend, Debian's PoCL (CPU OpenCL, the
+# maintained 3.1; docs/backends.md says why not the PyPI wheel) for the cl backend.
 need_apt=()
-for lib in libEGL.so.1 libEGL_mesa.so.0; do
-  ldconfig -p | grep -q "$lib" || need_apt+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
-done
+ldconfig -p | grep -q libEGL_mesa.so.0 || need_apt+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
+[ -e /etc/OpenCL/vendors/pocl.icd ] || need_apt+=(pocl-opencl-icd ocl-icd-libopencl1)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
-    echo "setup: installing Mesa EGL (${need_apt[*]})" >&2
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
+    echo "setup: installing ${need_apt[*]}" >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
   else
-    echo "setup: warning: Mesa EGL missing and not root; the gl backend will be unavailable" >&2
+    echo "setup: warning: missing ${need_apt[*]} and not root: gl/cl backends may not start" >&2
   fi
 fi
 
@@ -28,6 +30,6 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   echo "setup: creating $VENV and installing satbake with its dependencies" >&2
   "$PYTHON" -m venv "$VENV"
   "$VENV/bin/python" -m pip install -q --upgrade pip
-  "$VENV/bin/python" -m pip install -q -e ".[dev,pocl]"
+  "$VENV/bin/python" -m pip install -q -e ".[dev]"
   echo "$want" > "$stamp"
 fi

@@ -1,0 +1,114 @@
+"""The kernel-source loader: locations, strict includes, defines, caching, hash."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from satbake import kernels
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def fake_roots(tmp_path, monkeypatch):
+    """A private gl/ and cl/ tree that kernels.root() resolves to (as a wheel's _src would)."""
+    package = tmp_path / "satbake"
+    for lang in kernels.LANGS:
+        (package / "_src" / lang / "include").mkdir(parents=True)
+    monkeypatch.setattr(kernels, "_PACKAGE_DIR", package)
+    kernels.clear_cache()
+    yield package / "_src"
+    kernels.clear_cache()
+
+
+def test_root_prefers_packaged_sources_then_checkout(fake_roots, monkeypatch):
+    assert kernels.root("gl") == fake_roots / "gl"
+    checkout = fake_roots.parent.parent / "checkout" / "satbake"
+    (checkout.parent / "cl").mkdir(parents=True)
+    monkeypatch.setattr(kernels, "_PACKAGE_DIR", checkout)
+    assert kernels.root("cl") == checkout.parent / "cl"
+    with pytest.raises(kernels.MissingInclude):
+        kernels.root("gl")
+    with pytest.raises(ValueError):
+        kernels.root("metal")
+
+
+def test_real_roots_are_the_checkout_folders():
+    assert kernels.root("gl") == ROOT / "gl"
+    assert kernels.root("cl") == ROOT / "cl"
+
+
+def test_includes_resolve_once_and_defines_follow_version(fake_roots):
+    gl = fake_roots / "gl"
+    (gl / "include" / "a.glsl").write_text('#include "b.glsl"\nfloat a() { return B; }\n')
+    (gl / "include" / "b.glsl").write_text("#define B 2.0\n")
+    (gl / "main.comp").write_text(
+        '// header\n#version 430\n#include "a.glsl"\n#include "b.glsl"  // again: skipped\nX\n'
+    )
+    text = kernels.source("gl", "main.comp", {"N": 3, "F": 0.5, "ON": True, "T": "uint"})
+    lines = text.splitlines()
+    assert lines[:2] == ["// header", "#version 430"]
+    assert lines[2:6] == ["#define F 0.5", "#define N 3", "#define ON 1", "#define T uint"]
+    assert text.count("#define B 2.0") == 1
+    assert "#include" not in text
+
+
+def test_missing_include_raises(fake_roots):
+    (fake_roots / "cl" / "k.cl").write_text('#include "nowhere.h"\n')
+    with pytest.raises(kernels.MissingInclude, match=r"nowhere\.h"):
+        kernels.source("cl", "k.cl")
+    with pytest.raises(kernels.MissingInclude):
+        kernels.source("cl", "absent.cl")
+
+
+def test_include_cycles_end_and_bad_defines_raise(fake_roots):
+    cl = fake_roots / "cl"
+    (cl / "x.h").write_text('#include "y.h"\nint x;\n')
+    (cl / "y.h").write_text('#include "x.h"\nint y;\n')
+    (cl / "k.cl").write_text('#include "x.h"\n')
+    assert kernels.source("cl", "k.cl") == "int y;\nint x;\n"  # each file once
+    (cl / "ok.cl").write_text("int x;\n")
+    with pytest.raises(ValueError):
+        kernels.source("cl", "ok.cl", {"not an identifier": 1})
+    with pytest.raises(ValueError):
+        kernels.source("cl", "ok.cl", {"X": "two\nlines"})
+
+
+def test_sources_are_cached_and_hash_tracks_edits(fake_roots):
+    cl = fake_roots / "cl"
+    (cl / "k.cl").write_text("int v = 1;\n")
+    first, digest = kernels.source("cl", "k.cl"), kernels.sources_hash()
+    (cl / "k.cl").write_text("int v = 2;\n")
+    assert kernels.source("cl", "k.cl") == first  # cached until clear_cache()
+    kernels.clear_cache()
+    assert kernels.source("cl", "k.cl") != first
+    assert kernels.sources_hash() != digest
+    assert re.fullmatch(r"[0-9a-f]{64}", digest)
+
+
+def test_every_kernel_file_opens_with_a_comment():
+    """Purpose, bindings, dispatch geometry and precision notes come first in each kernel."""
+    files = [*sorted((ROOT / "gl").glob("*.*")), *sorted((ROOT / "cl").glob("*.*"))]
+    files += sorted((ROOT / "gl" / "include").glob("sat*.glsl"))
+    assert files
+    for path in files:
+        first = path.read_text().lstrip().splitlines()[0]
+        assert first.startswith("//"), f"{path.name} does not open with a comment"
+
+
+def test_no_kernel_source_in_python_strings():
+    for path in (ROOT / "satbake").rglob("*.py"):
+        text = path.read_text()
+        assert "#version" not in text or path.name == "kernels.py", path
+        assert "__kernel" not in text, path
+
+
+def test_value_types_match_reference_layouts():
+    assert kernels.value_type("paper").nbytes == 4
+    assert kernels.value_type("wrap", 64).limbs == 2
+    assert kernels.value_type("wrap", 128).nbytes == 16
+    with pytest.raises(ValueError):
+        kernels.value_type("float64")
