@@ -1,0 +1,141 @@
+"""Engine-format cube maps: one entry point over the KTX2 and DDS writers.
+
+:func:`write_cubemap` takes a cube map as a list of mip levels, level k an array
+``[6, S_k, S_k, 3]`` of linear radiance: faces in GL order +X, -X, +Y, -Y, +Z, -Z, each in GL
+cube-map addressing with row 0 at t = 0 (``satbake.projections``), which is also the order and
+orientation both formats store (``docs/engine-formats.md``).  Texels are written as RGBA with
+alpha = 1, as half (16-bit) or float (32-bit).
+
+Mip chains: level k must be ``max(1, S_0 >> k)`` texels a side, as GL, Vulkan and Direct3D define
+mip sizes.  A full chain ends at 1 x 1 (``floor(log2 S_0) + 1`` levels); fewer levels are valid in
+both formats (KTX2 ``levelCount``, DDS ``dwMipMapCount`` = the number of levels in the file), but an
+engine then has to clamp sampling to them (GL ``GL_TEXTURE_MAX_LEVEL``, Vulkan/D3D view mip count),
+and some importers regenerate or reject a partial chain: write the full chain unless an engine is
+known to cope.
+
+Errors: a bad option value (format, pixel type, an unavailable supercompression) raises
+:class:`~satbake.errors.SettingsError`; malformed level arrays raise :class:`ValueError`; a file
+that cannot be written raises :class:`~satbake.errors.OutputError` naming it.  Files are written to
+a hidden temporary name beside the destination and renamed into place, so a reader never sees a
+partial file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from satbake.errors import OutputError, SettingsError
+
+FORMATS = ("ktx2", "dds")
+PIXEL_TYPES = ("half", "float")
+HALF_MAX = 65504.0  # largest finite IEEE half
+
+_DTYPES: dict[str, np.dtype] = {"half": np.dtype("<f2"), "float": np.dtype("<f4")}
+
+
+def check_cube_levels(levels: Sequence[np.ndarray]) -> list[int]:
+    """Validate a cube mip chain and return the face size of each level.
+
+    Raises ValueError unless every level is ``[6, S_k, S_k, 3]`` with
+    ``S_k = max(1, S_0 >> k)`` and no more levels than a full chain has.
+    """
+    if len(levels) == 0:
+        raise ValueError("a cube map needs at least one level")
+    sizes = []
+    for k, level in enumerate(levels):
+        shape = np.shape(level)
+        if len(shape) != 4 or shape[0] != 6 or shape[1] != shape[2] or shape[3] != 3:
+            raise ValueError(f"level {k}: expected an array [6, S, S, 3], got shape {shape}")
+        sizes.append(int(shape[1]))
+    base = sizes[0]
+    if base < 1:
+        raise ValueError("level 0: face size must be at least 1")
+    full = base.bit_length()  # floor(log2 S_0) + 1
+    if len(sizes) > full:
+        raise ValueError(f"{len(sizes)} levels given, but a {base}-texel face has only {full}")
+    for k in range(1, len(sizes)):
+        expected = max(1, base >> k)
+        if sizes[k] != expected:
+            raise ValueError(
+                f"level {k} is {sizes[k]} texels a side; level {k} of a {base}-texel base must be "
+                f"{expected} (half of level {k - 1}, rounded down)"
+            )
+    return sizes
+
+
+def rgba_texels(level: np.ndarray, pixel_type: str) -> np.ndarray:
+    """``[6, S, S, 3]`` radiance -> C-contiguous little-endian RGBA ``[6, S, S, 4]``, alpha = 1.
+
+    Half values are clamped to +-65504 (the largest finite half) instead of overflowing to
+    infinity; NaN or infinite input raises ValueError.
+    """
+    check_pixel_type(pixel_type)
+    data = np.asarray(level, dtype=np.float32)
+    if not np.all(np.isfinite(data)):
+        raise ValueError("cube map texels must be finite (found NaN or infinity)")
+    if pixel_type == "half":
+        data = np.clip(data, -HALF_MAX, HALF_MAX)
+    rgba = np.ones((*data.shape[:3], 4), dtype=_DTYPES[pixel_type])
+    rgba[..., :3] = data
+    return rgba
+
+
+def check_pixel_type(pixel_type: str) -> None:
+    """Raise SettingsError unless ``pixel_type`` is "half" or "float"."""
+    if pixel_type not in PIXEL_TYPES:
+        raise SettingsError(f"pixel type {pixel_type!r}: choose one of {', '.join(PIXEL_TYPES)}")
+
+
+@contextmanager
+def atomic_output(path: str | Path) -> Iterator[Path]:
+    """Yield a hidden temporary path beside ``path``; on success it is renamed to ``path``.
+
+    On any error the temporary file is removed and ``path`` is left as it was.  An OSError while
+    renaming is raised as OutputError naming ``path``.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from exc
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary name (OutputError naming the file)."""
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_cubemap(
+    path: str | Path,
+    levels: Sequence[np.ndarray],
+    format: str = "ktx2",
+    pixel_type: str = "half",
+    supercompression: str | None = None,
+) -> None:
+    """Write a cube map with its mip levels as KTX2 or DDS (see the module docstring).
+
+    ``format``: "ktx2" (:mod:`satbake.ktx2`) or "dds" (:mod:`satbake.dds`).  ``pixel_type``:
+    "half" (VK_FORMAT_R16G16B16A16_SFLOAT / DXGI_FORMAT_R16G16B16A16_FLOAT) or "float"
+    (R32G32B32A32_SFLOAT / R32G32B32A32_FLOAT).  ``supercompression``: None, or "zstd" (KTX2 only;
+    needs the ``zstandard`` package).
+    """
+    from satbake import dds, ktx2  # imported here: both import this module's helpers
+
+    if format not in FORMATS:
+        raise SettingsError(f"cube map format {format!r}: choose one of {', '.join(FORMATS)}")
+    if format == "ktx2":
+        ktx2.write_ktx2(path, levels, pixel_type=pixel_type, supercompression=supercompression)
+        return
+    if supercompression is not None:
+        raise SettingsError(f"supercompression {supercompression!r}: DDS files are not compressed")
+    dds.write_dds(path, levels, pixel_type=pixel_type)

@@ -1,0 +1,489 @@
+"""KTX2 cube maps, checked by readers that are not satbake's.
+
+Independent readers (each test skips, or fails with SATBAKE_REQUIRE_READERS=1, when its reader is
+missing; docs/engine-formats.md says how to install them):
+
+* ``ktx-parse`` (npm; the parser three.js's KTX2Loader and glTF-Transform use) with ``zstddec``
+  (npm; the Zstandard decoder three.js ships), run by Node.js from $SATBAKE_NODE_MODULES or the
+  checkout's node_modules;
+* Khronos libktx (KTX-Software) through ctypes, as a reader and as a reference writer:
+  $SATBAKE_LIBKTX or ``libktx`` on the library path;
+* Khronos ``ktx2check`` (KTX-Software 4.0 validator) or ``ktx validate`` (4.3+) on $PATH.
+
+Tolerances: float32 data must come back bit for bit; half data must equal the input rounded to
+half (IEEE round to nearest), which is within a relative 2^-11 of the input for normal values.
+"""
+
+from __future__ import annotations
+
+import base64
+import ctypes
+import ctypes.util
+import json
+import os
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from satbake import engine_formats, ktx2, projections
+from satbake.errors import OutputError, SettingsError
+
+ROOT = Path(__file__).resolve().parent.parent
+SIZE = 16
+VARIANTS = [("half", None), ("half", "zstd"), ("float", None), ("float", "zstd")]
+
+
+def _missing(reason: str) -> None:
+    if os.environ.get("SATBAKE_REQUIRE_READERS"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+def cube_chain(rng: np.random.Generator, size: int = SIZE, levels: int | None = None) -> list:
+    """A mip chain of HDR noise spanning 1e-3 .. 1e3 (so half rounding is exercised)."""
+    count = size.bit_length() if levels is None else levels
+    return [
+        np.exp(rng.uniform(-7.0, 7.0, (6, max(1, size >> k), max(1, size >> k), 3))).astype(
+            np.float32
+        )
+        for k in range(count)
+    ]
+
+
+def direction_faces(size: int) -> np.ndarray:
+    """Faces whose texels hold their own centre direction + 2 (positive), GL addressing."""
+    i = np.arange(size) + 0.5
+    x, y = np.meshgrid(i, i)
+    dirs = projections.cube_to_dir(np.arange(6)[:, None, None], x, y, size)
+    return (dirs + 2.0).astype(np.float32)
+
+
+def expected(level: np.ndarray, pixel_type: str) -> np.ndarray:
+    """What a reader must return: RGBA with alpha 1, rounded to half if written as half."""
+    rgba = np.ones((*level.shape[:3], 4), dtype=np.float32)
+    rgba[..., :3] = level
+    return rgba.astype(np.float16).astype(np.float32) if pixel_type == "half" else rgba
+
+
+# --- ktx-parse (three.js) ------------------------------------------------------------------------
+
+_KTX_PARSE_SCRIPT = """
+import { readFileSync } from "node:fs";
+import { pathToFileURL } from "node:url";
+const [ktxParse, zstddec, file] = process.argv.slice(2);
+const { read } = await import(pathToFileURL(ktxParse).href);
+const { ZSTDDecoder } = await import(pathToFileURL(zstddec).href);
+const c = read(new Uint8Array(readFileSync(file)));
+const zstd = new ZSTDDecoder();
+await zstd.init();
+const levels = c.levels.map((l) => {
+  const raw = c.supercompressionScheme === 2
+    ? zstd.decode(l.levelData, l.uncompressedByteLength) : l.levelData;
+  return { uncompressedByteLength: l.uncompressedByteLength,
+           data: Buffer.from(raw.buffer, raw.byteOffset, raw.byteLength).toString("base64") };
+});
+const keyValue = Object.fromEntries(Object.entries(c.keyValue).map(
+  ([k, v]) => [k, typeof v === "string" ? v : Buffer.from(v).toString("latin1")]));
+console.log(JSON.stringify({ ...c, levels, keyValue, globalData: null }));
+"""
+
+
+def _node_modules() -> Path:
+    for candidate in (os.environ.get("SATBAKE_NODE_MODULES"), ROOT / "node_modules"):
+        if candidate and Path(candidate).is_dir():
+            return Path(candidate)
+    _missing("no node_modules with the npm readers (set SATBAKE_NODE_MODULES)")
+    raise AssertionError  # unreachable: _missing raises
+
+
+def package_dir(name: str) -> Path:
+    """Folder of an installed npm package (skips without it or without Node.js)."""
+    package = _node_modules() / name
+    if shutil.which("node") is None or not (package / "package.json").is_file():
+        _missing(f"Node.js and the npm package {name} are needed")
+    return package
+
+
+def package_entry(name: str) -> Path:
+    """Absolute path of an installed npm package's entry point (exports "." or main)."""
+    package = package_dir(name)
+    meta = json.loads((package / "package.json").read_text())
+    entry = meta.get("exports", {}).get(".")
+    if isinstance(entry, dict):
+        entry = entry.get("default") or entry.get("import")
+    return package / (entry or meta["main"])
+
+
+def run_node(script: str, args: list[str], tmp_path: Path) -> dict:
+    path = tmp_path / "reader.mjs"
+    path.write_text(script)
+    done = subprocess.run(
+        ["node", str(path), *args], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def ktx_parse(file: Path, tmp_path: Path) -> dict:
+    entries = [str(package_entry("ktx-parse")), str(package_entry("zstddec"))]
+    return run_node(_KTX_PARSE_SCRIPT, [*entries, str(file)], tmp_path)
+
+
+def parsed_levels(container: dict, pixel_type: str) -> list[np.ndarray]:
+    dtype = np.float16 if pixel_type == "half" else np.float32
+    out = []
+    for k, level in enumerate(container["levels"]):
+        size = max(1, container["pixelWidth"] >> k)
+        data = np.frombuffer(base64.b64decode(level["data"]), dtype=dtype)
+        out.append(data.reshape(6, size, size, 4).astype(np.float32))
+    return out
+
+
+@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
+def test_ktx_parse_reads_header_dfd_and_metadata(tmp_path, rng, pixel_type, scheme):
+    path = tmp_path / "cube.ktx2"
+    ktx2.write_ktx2(path, cube_chain(rng), pixel_type, scheme)
+    c = ktx_parse(path, tmp_path)
+    type_size = 2 if pixel_type == "half" else 4
+    assert c["vkFormat"] == (97 if pixel_type == "half" else 109)
+    assert c["typeSize"] == type_size
+    assert (c["pixelWidth"], c["pixelHeight"], c["pixelDepth"]) == (SIZE, SIZE, 0)
+    assert (c["layerCount"], c["faceCount"], c["levelCount"]) == (0, 6, 5)
+    assert c["supercompressionScheme"] == (2 if scheme == "zstd" else 0)
+    (block,) = c["dataFormatDescriptor"]
+    assert (block["vendorId"], block["descriptorType"], block["versionNumber"]) == (0, 0, 2)
+    assert (block["colorModel"], block["colorPrimaries"], block["transferFunction"]) == (1, 1, 1)
+    assert block["flags"] == 0
+    assert block["texelBlockDimension"] == [0, 0, 0, 0]
+    assert block["bytesPlane"] == [4 * type_size, 0, 0, 0, 0, 0, 0, 0]
+    samples = block["samples"]
+    assert [s["channelType"] & 0x0F for s in samples] == [0, 1, 2, 15]  # R, G, B, A
+    assert all(s["channelType"] & 0xF0 == 0xC0 for s in samples)  # float | signed
+    assert [s["bitOffset"] for s in samples] == [0, 8 * type_size, 16 * type_size, 24 * type_size]
+    assert all(s["bitLength"] == 8 * type_size - 1 for s in samples)
+    as_u32 = [(s["sampleLower"] & 0xFFFFFFFF, s["sampleUpper"] & 0xFFFFFFFF) for s in samples]
+    assert as_u32 == [(0xBF800000, 0x3F800000)] * 4  # -1.0f, 1.0f
+    assert c["keyValue"]["KTXorientation"] == "rd"  # ktx-parse drops the NUL
+    assert c["keyValue"]["KTXwriter"].startswith("satbake ")
+    assert ("KTXwriterScParams" in c["keyValue"]) == (scheme == "zstd")
+    sizes = [max(1, SIZE >> k) for k in range(5)]
+    assert [lv["uncompressedByteLength"] for lv in c["levels"]] == [
+        6 * s * s * 4 * type_size for s in sizes
+    ]
+
+
+@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
+def test_ktx_parse_round_trips_values(tmp_path, rng, pixel_type, scheme):
+    chain = cube_chain(rng)
+    path = tmp_path / "cube.ktx2"
+    engine_formats.write_cubemap(path, chain, "ktx2", pixel_type, scheme)
+    levels = parsed_levels(ktx_parse(path, tmp_path), pixel_type)
+    assert len(levels) == len(chain)
+    for got, level in zip(levels, chain, strict=True):
+        np.testing.assert_array_equal(got, expected(level, pixel_type))
+        if pixel_type == "half":
+            np.testing.assert_allclose(got[..., :3], level, rtol=2.0**-11, atol=0)
+
+
+def test_face_order_and_orientation_follow_the_cube_map_table(tmp_path):
+    """+X..-Z faces, row 0 at t = 0: checked against the GL/Vulkan table, not our projections.
+
+    Face +X has sc = -z, tc = -y, so its first texel (s, t near 0) looks towards (+1, +1, +1);
+    +Y (sc = +x, tc = +z) looks towards (-1, +1, -1); -Z (sc = -x, tc = -y) towards (+1, +1, -1).
+    """
+    path = tmp_path / "dirs.ktx2"
+    ktx2.write_ktx2(path, [direction_faces(SIZE)], "float")
+    (level,) = parsed_levels(ktx_parse(path, tmp_path), "float")
+    first = level[:, 0, 0, :3] - 2.0
+    corners = np.array([[1, 1, 1], [-1, 1, -1], [-1, 1, -1], [-1, -1, 1], [-1, 1, 1], [1, 1, -1]])
+    for face, corner in enumerate(corners):
+        assert np.dot(first[face], corner / np.sqrt(3.0)) > 0.99, face
+    last_column = level[0, 0, -1, :3] - 2.0  # +X, s near 1: sc = -z = +1 -> z < 0
+    assert last_column[2] < -0.9 * abs(last_column[0]) < 0
+
+
+def test_level_index_alignment_and_order(tmp_path, rng):
+    """Spec rules read straight from the bytes: smallest level first, lcm(texel, 4) alignment."""
+    for pixel_type, scheme, alignment in (
+        ("half", None, 8),
+        ("float", None, 16),
+        ("half", "zstd", 1),
+    ):
+        data = ktx2.encode_ktx2(cube_chain(rng), pixel_type, scheme)
+        assert data[:12] == b"\xabKTX 20\xbb\r\n\x1a\n"
+        index = [struct.unpack_from("<3Q", data, 80 + 24 * k) for k in range(5)]
+        offsets = [entry[0] for entry in index]
+        assert offsets == sorted(offsets, reverse=True)  # level 0 last in the file
+        assert all(offset % alignment == 0 for offset in offsets)
+        dfd_offset, dfd_length, kvd_offset, kvd_length = struct.unpack_from("<4I", data, 48)
+        assert dfd_offset == 80 + 24 * 5 and kvd_offset == dfd_offset + dfd_length
+        first = kvd_offset + kvd_length
+        assert offsets[-1] == first + (-first % alignment)
+        for k in range(4):  # each level ends where the next larger one starts (after padding)
+            end = offsets[k + 1] + index[k + 1][1]
+            assert offsets[k] == end + (-end % alignment)
+        assert offsets[0] + index[0][1] == len(data)
+        assert struct.unpack_from("<2Q", data, 64) == (0, 0)  # no supercompression global data
+
+
+# --- Khronos libktx and validator ----------------------------------------------------------------
+
+
+class _Texture2(ctypes.Structure):
+    """The public head of libktx's ktxTexture2 (ktx.h, KTX-Software 4.x)."""
+
+    _fields_ = (
+        ("classId", ctypes.c_int),
+        ("vtbl", ctypes.c_void_p),
+        ("vvtbl", ctypes.c_void_p),
+        ("protected", ctypes.c_void_p),
+        ("isArray", ctypes.c_bool),
+        ("isCubemap", ctypes.c_bool),
+        ("isCompressed", ctypes.c_bool),
+        ("generateMipmaps", ctypes.c_bool),
+        ("baseWidth", ctypes.c_uint32),
+        ("baseHeight", ctypes.c_uint32),
+        ("baseDepth", ctypes.c_uint32),
+        ("numDimensions", ctypes.c_uint32),
+        ("numLevels", ctypes.c_uint32),
+        ("numLayers", ctypes.c_uint32),
+        ("numFaces", ctypes.c_uint32),
+        ("orientation", ctypes.c_int * 3),
+        ("kvDataHead", ctypes.c_void_p),
+        ("kvDataLen", ctypes.c_uint32),
+        ("kvData", ctypes.c_void_p),
+        ("dataSize", ctypes.c_size_t),
+        ("pData", ctypes.c_void_p),
+        ("vkFormat", ctypes.c_uint32),
+    )
+
+
+def libktx() -> ctypes.CDLL:
+    name = os.environ.get("SATBAKE_LIBKTX") or ctypes.util.find_library("ktx")
+    if not name:
+        _missing("Khronos libktx not found (set SATBAKE_LIBKTX to libktx.so)")
+    lib = ctypes.CDLL(name)
+    lib.ktxTexture2_CreateFromNamedFile.argtypes = [
+        ctypes.c_char_p,
+        ctypes.c_uint,
+        ctypes.POINTER(ctypes.POINTER(_Texture2)),
+    ]
+    lib.ktxTexture2_GetImageOffset.argtypes = [
+        ctypes.POINTER(_Texture2),
+        ctypes.c_uint,
+        ctypes.c_uint,
+        ctypes.c_uint,
+        ctypes.POINTER(ctypes.c_size_t),
+    ]
+    lib.ktxTexture2_GetImageSize.argtypes = [ctypes.POINTER(_Texture2), ctypes.c_uint]
+    lib.ktxTexture2_GetImageSize.restype = ctypes.c_size_t
+    lib.ktxTexture2_Destroy.argtypes = [ctypes.POINTER(_Texture2)]
+    return lib
+
+
+@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
+def test_libktx_loads_inflates_and_addresses_faces(tmp_path, rng, pixel_type, scheme):
+    lib = libktx()
+    chain = cube_chain(rng)
+    path = tmp_path / "cube.ktx2"
+    ktx2.write_ktx2(path, chain, pixel_type, scheme)
+    texture = ctypes.POINTER(_Texture2)()
+    load_image_data = 1  # KTX_TEXTURE_CREATE_LOAD_IMAGE_DATA_BIT (inflates zstd)
+    assert lib.ktxTexture2_CreateFromNamedFile(str(path).encode(), load_image_data, texture) == 0
+    try:
+        t = texture.contents
+        assert t.isCubemap and not t.isArray and t.numFaces == 6 and t.numLayers == 1
+        assert (t.baseWidth, t.baseHeight, t.baseDepth, t.numLevels) == (SIZE, SIZE, 1, 5)
+        assert t.vkFormat == (97 if pixel_type == "half" else 109)
+        assert t.orientation[:2] == [ord("r"), ord("d")]  # KTXorientation parsed
+        dtype = np.float16 if pixel_type == "half" else np.float32
+        for k, level in enumerate(chain):
+            want = expected(level, pixel_type)
+            for face in range(6):
+                offset = ctypes.c_size_t()
+                assert lib.ktxTexture2_GetImageOffset(texture, k, 0, face, offset) == 0
+                size = lib.ktxTexture2_GetImageSize(texture, k)
+                raw = ctypes.string_at(t.pData + offset.value, size)
+                got = np.frombuffer(raw, dtype=dtype).reshape(want.shape[1:]).astype(np.float32)
+                np.testing.assert_array_equal(got, want[face])
+    finally:
+        lib.ktxTexture2_Destroy(texture)
+
+
+class _CreateInfo(ctypes.Structure):
+    """libktx's ktxTextureCreateInfo (ktx.h, KTX-Software 4.x)."""
+
+    _fields_ = (
+        ("glInternalformat", ctypes.c_uint32),
+        ("vkFormat", ctypes.c_uint32),
+        ("pDfd", ctypes.c_void_p),
+        ("baseWidth", ctypes.c_uint32),
+        ("baseHeight", ctypes.c_uint32),
+        ("baseDepth", ctypes.c_uint32),
+        ("numDimensions", ctypes.c_uint32),
+        ("numLevels", ctypes.c_uint32),
+        ("numLayers", ctypes.c_uint32),
+        ("numFaces", ctypes.c_uint32),
+        ("isArray", ctypes.c_bool),
+        ("generateMipmaps", ctypes.c_bool),
+    )
+
+
+@pytest.mark.parametrize("pixel_type", ["half", "float"])
+def test_bytes_equal_libktx_writer(rng, monkeypatch, pixel_type):
+    """libktx's own writer, given the same images and key/values, writes the same file.
+
+    libktx appends `` / libktx <version>`` to KTXwriter; satbake's string is made to match.
+    """
+    lib = libktx()
+    chain = cube_chain(rng)
+    vk_format = 97 if pixel_type == "half" else 109
+    info = _CreateInfo(0, vk_format, None, SIZE, SIZE, 1, 2, len(chain), 1, 6, False, False)
+    texture = ctypes.POINTER(_Texture2)()
+    alloc_storage = 1  # KTX_TEXTURE_CREATE_ALLOC_STORAGE
+    assert lib.ktxTexture2_Create(ctypes.byref(info), alloc_storage, ctypes.byref(texture)) == 0
+    try:
+        for k, level in enumerate(chain):
+            rgba = engine_formats.rgba_texels(level, pixel_type)
+            for face in range(6):
+                image = rgba[face].tobytes()
+                size = ctypes.c_size_t(len(image))
+                assert lib.ktxTexture2_SetImageFromMemory(texture, k, 0, face, image, size) == 0
+        head = ctypes.c_void_p(ctypes.addressof(texture.contents) + _Texture2.kvDataHead.offset)
+        for key, value in ((b"KTXorientation", b"rd\0"), (b"KTXwriter", b"satbake X\0")):
+            assert lib.ktxHashList_AddKVPair(head, key, ctypes.c_uint(len(value)), value) == 0
+        data, length = ctypes.c_void_p(), ctypes.c_size_t()
+        assert lib.ktxTexture2_WriteToMemory(texture, ctypes.byref(data), ctypes.byref(length)) == 0
+        theirs = ctypes.string_at(data, length.value)
+        ctypes.CDLL(None).free(data)
+    finally:
+        lib.ktxTexture2_Destroy(texture)
+    writer = theirs[theirs.index(b"KTXwriter\0") + 10 :].split(b"\0")[0].decode()
+    assert writer.startswith("satbake X / libktx ")
+    monkeypatch.setattr(ktx2, "__version__", writer.removeprefix("satbake "))
+    assert ktx2.encode_ktx2(chain, pixel_type) == theirs
+
+
+@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
+def test_khronos_validator(tmp_path, rng, pixel_type, scheme):
+    """``ktx validate`` (4.3+) must pass; KTX-Software 4.0's ktx2check too, but for one rule.
+
+    KTX2 document revision 2 changed the DFD of Zstandard files: ``bytesPlane0`` must now keep the
+    texel size instead of 0.  satbake follows the current revision; ktx2check predates it and
+    reports exactly that, so for zstd files its one expected complaint is accepted.
+    """
+    path = tmp_path / "cube.ktx2"
+    ktx2.write_ktx2(path, cube_chain(rng), pixel_type, scheme)
+    ktx = os.environ.get("SATBAKE_KTX") or shutil.which("ktx")
+    check = os.environ.get("SATBAKE_KTX2CHECK") or shutil.which("ktx2check")
+    if ktx:
+        done = subprocess.run([ktx, "validate", str(path)], capture_output=True, text=True)
+        assert done.returncode == 0, done.stdout + done.stderr
+    if check:
+        done = subprocess.run([check, str(path)], capture_output=True, text=True)
+        issues = [line.strip() for line in done.stdout.splitlines()[1:] if line.strip()]
+        if scheme == "zstd":
+            assert issues == ["ERROR: DFD bytes/plane must be 0 for a supercompressed texture."]
+        else:
+            assert done.returncode == 0 and not issues, done.stdout + done.stderr
+    if not (ktx or check):
+        _missing("no Khronos validator (ktx or ktx2check) on PATH")
+
+
+# --- writer behaviour (no external reader needed) ------------------------------------------------
+
+
+def test_own_reader_round_trips(tmp_path, rng):
+    chain = cube_chain(rng, levels=3)  # a partial chain: 16, 8, 4
+    path = tmp_path / "cube.ktx2"
+    ktx2.write_ktx2(path, chain, "half", "zstd")
+    read = ktx2.read_ktx2(path)
+    assert (read.size, read.face_count, read.supercompression) == (SIZE, 6, 2)
+    assert read.key_values["KTXorientation"] == b"rd\0"
+    for got, level in zip(read.levels, chain, strict=True):
+        np.testing.assert_array_equal(got, expected(level, "half"))
+
+
+def test_half_clamps_instead_of_overflowing(tmp_path):
+    level = np.full((6, 1, 1, 3), 1e6, dtype=np.float32)
+    level[0, 0, 0] = (-1e9, 65504.0, 0.5)
+    read = ktx2.read_ktx2(_written(tmp_path, [level], "half"))
+    np.testing.assert_array_equal(read.levels[0][0, 0, 0], [-65504.0, 65504.0, 0.5, 1.0])
+    assert np.all(read.levels[0][1:, ..., :3] == 65504.0)
+
+
+def _written(tmp_path: Path, levels: list, pixel_type: str) -> Path:
+    path = tmp_path / "out.ktx2"
+    ktx2.write_ktx2(path, levels, pixel_type)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("sizes", "message"),
+    [
+        ([16, 4], "level 1 is 4 texels a side"),
+        ([16, 8, 4, 2, 1, 1], "6 levels given"),
+        ([], "at least one level"),
+    ],
+)
+def test_bad_chains_are_rejected(tmp_path, sizes, message):
+    levels = [np.zeros((6, s, s, 3), np.float32) for s in sizes]
+    with pytest.raises(ValueError, match=message):
+        engine_formats.write_cubemap(tmp_path / "bad.ktx2", levels)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_non_power_of_two_chain_rounds_down(tmp_path):
+    levels = [np.zeros((6, s, s, 3), np.float32) for s in (12, 6, 3, 1)]
+    read = ktx2.read_ktx2(_written(tmp_path, levels, "float"))
+    assert [lv.shape[1] for lv in read.levels] == [12, 6, 3, 1]
+    with pytest.raises(ValueError, match="level 2 is 5 texels a side"):
+        engine_formats.check_cube_levels([np.zeros((6, s, s, 3)) for s in (10, 5, 5)])
+
+
+def test_bad_arrays_and_options(tmp_path):
+    good = [np.zeros((6, 4, 4, 3), np.float32)]
+    with pytest.raises(ValueError, match=r"expected an array \[6, S, S, 3\]"):
+        ktx2.write_ktx2(tmp_path / "a.ktx2", [np.zeros((6, 4, 4, 4))])
+    with pytest.raises(ValueError, match="finite"):
+        ktx2.write_ktx2(tmp_path / "a.ktx2", [np.full((6, 4, 4, 3), np.nan)])
+    with pytest.raises(SettingsError, match="pixel type"):
+        engine_formats.write_cubemap(tmp_path / "a.ktx2", good, pixel_type="double")
+    with pytest.raises(SettingsError, match="cube map format"):
+        engine_formats.write_cubemap(tmp_path / "a.exr", good, format="exr")
+    with pytest.raises(SettingsError, match="supercompression"):
+        engine_formats.write_cubemap(tmp_path / "a.ktx2", good, supercompression="lz4")
+    with pytest.raises(SettingsError, match="DDS files are not compressed"):
+        engine_formats.write_cubemap(tmp_path / "a.dds", good, "dds", supercompression="zstd")
+
+
+def test_zstd_without_zstandard_is_a_settings_error(tmp_path, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_zstandard(name, *args, **kwargs):
+        if name == "zstandard":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_zstandard)
+    with pytest.raises(SettingsError, match="pip install zstandard"):
+        ktx2.write_ktx2(tmp_path / "a.ktx2", [np.zeros((6, 2, 2, 3))], supercompression="zstd")
+
+
+def test_writes_are_atomic(tmp_path, rng):
+    path = tmp_path / "cube.ktx2"
+    path.write_bytes(b"previous")
+    with pytest.raises(ValueError):
+        ktx2.write_ktx2(path, [np.zeros((6, 3, 2, 3))])
+    assert path.read_bytes() == b"previous"  # a failed write leaves the old file
+    ktx2.write_ktx2(path, cube_chain(rng, levels=1))
+    assert path.read_bytes()[:12] == ktx2.IDENTIFIER
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cube.ktx2"]
+    with pytest.raises(OutputError, match="missing"):
+        ktx2.write_ktx2(tmp_path / "missing" / "cube.ktx2", cube_chain(rng, levels=1))
