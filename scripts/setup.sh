@@ -14,6 +14,7 @@ VENV=${SATBAKE_VENV:-.venv}
 need_apt=()
 ldconfig -p | grep -q libEGL_mesa.so.0 || need_apt+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
 [ -e /etc/OpenCL/vendors/pocl.icd ] || need_apt+=(pocl-opencl-icd ocl-icd-libopencl1)
+command -v npm >/dev/null || need_apt+=(nodejs npm)   # runs the independent KTX2/DDS readers
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "setup: installing ${need_apt[*]}" >&2
@@ -32,4 +33,14 @@ if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   "$VENV/bin/python" -m pip install -q --upgrade pip
   "$VENV/bin/python" -m pip install -q -e ".[dev]"
   echo "$want" > "$stamp"
+fi
+
+# Independent readers for the engine-format tests (three.js's ktx-parse, Babylon.js's DDS importer):
+# pinned by tests/readers/package-lock.json.
+readers=tests/readers
+if [ ! -f "$readers/node_modules/.satbake-lock" ] || \
+   ! cmp -s "$readers/package-lock.json" "$readers/node_modules/.satbake-lock"; then
+  echo "setup: installing the npm test readers" >&2
+  (cd "$readers" && npm ci --no-audit --no-fund --silent)
+  cp "$readers/package-lock.json" "$readers/node_modules/.satbake-lock"
 fi

@@ -1,7 +1,7 @@
 """DDS cube maps, checked by readers that are not satbake's.
 
-Independent readers, run by Node.js from $SATBAKE_NODE_MODULES or the checkout's node_modules
-(skipped, or failed with SATBAKE_REQUIRE_READERS=1, when missing):
+Independent readers, run by Node.js from $SATBAKE_NODE_MODULES or tests/readers/node_modules
+(a missing reader fails the test; scripts/setup.sh installs them):
 
 * Babylon.js's own DDS importer (``@babylonjs/core/Misc/dds``: ``DDSTools.GetDDSInfo`` and
   ``UploadDDSLevels``, driven with a stand-in engine that records every face/mip upload);

@@ -1,14 +1,15 @@
 """KTX2 cube maps, checked by readers that are not satbake's.
 
-Independent readers (each test skips, or fails with SATBAKE_REQUIRE_READERS=1, when its reader is
-missing; docs/engine-formats.md says how to install them):
+Independent readers (a test whose reader is missing fails; scripts/setup.sh installs them, and
+docs/engine-formats.md says what each one is):
 
 * ``ktx-parse`` (npm; the parser three.js's KTX2Loader and glTF-Transform use) with ``zstddec``
   (npm; the Zstandard decoder three.js ships), run by Node.js from $SATBAKE_NODE_MODULES or the
   checkout's node_modules;
-* Khronos libktx (KTX-Software) through ctypes, as a reader and as a reference writer:
-  $SATBAKE_LIBKTX or ``libktx`` on the library path;
-* Khronos ``ktx2check`` (KTX-Software 4.0 validator) or ``ktx validate`` (4.3+) on $PATH.
+* Khronos libktx (KTX-Software 4.0.0) as a reference writer: files it wrote are committed in
+  ``tests/refs`` and compared byte for byte; ``tests/refs/make_libktx_refs.py`` (run by hand
+  where libktx is built) regenerates them and checks our files with libktx's reader and
+  ``ktx2check``.
 
 Tolerances: float32 data must come back bit for bit; half data must equal the input rounded to
 half (IEEE round to nearest), which is within a relative 2^-11 of the input for normal values.
@@ -17,8 +18,6 @@ half (IEEE round to nearest), which is within a relative 2^-11 of the input for 
 from __future__ import annotations
 
 import base64
-import ctypes
-import ctypes.util
 import json
 import os
 import shutil
@@ -38,9 +37,8 @@ VARIANTS = [("half", None), ("half", "zstd"), ("float", None), ("float", "zstd")
 
 
 def _missing(reason: str) -> None:
-    if os.environ.get("SATBAKE_REQUIRE_READERS"):
-        pytest.fail(reason)
-    pytest.skip(reason)
+    """A missing independent reader fails the test: scripts/setup.sh installs every reader."""
+    pytest.fail(f"{reason}; scripts/setup.sh installs the readers (npm ci in tests/readers)")
 
 
 def cube_chain(rng: np.random.Generator, size: int = SIZE, levels: int | None = None) -> list:
@@ -93,7 +91,10 @@ console.log(JSON.stringify({ ...c, levels, keyValue, globalData: null }));
 
 
 def _node_modules() -> Path:
-    for candidate in (os.environ.get("SATBAKE_NODE_MODULES"), ROOT / "node_modules"):
+    for candidate in (
+        os.environ.get("SATBAKE_NODE_MODULES"),
+        ROOT / "tests" / "readers" / "node_modules",
+    ):
         if candidate and Path(candidate).is_dir():
             return Path(candidate)
     _missing("no node_modules with the npm readers (set SATBAKE_NODE_MODULES)")
@@ -101,7 +102,7 @@ def _node_modules() -> Path:
 
 
 def package_dir(name: str) -> Path:
-    """Folder of an installed npm package (skips without it or without Node.js)."""
+    """Folder of an installed npm package (fails without it or without Node.js)."""
     package = _node_modules() / name
     if shutil.which("node") is None or not (package / "package.json").is_file():
         _missing(f"Node.js and the npm package {name} are needed")
@@ -230,168 +231,23 @@ def test_level_index_alignment_and_order(tmp_path, rng):
         assert struct.unpack_from("<2Q", data, 64) == (0, 0)  # no supercompression global data
 
 
-# --- Khronos libktx and validator ----------------------------------------------------------------
-
-
-class _Texture2(ctypes.Structure):
-    """The public head of libktx's ktxTexture2 (ktx.h, KTX-Software 4.x)."""
-
-    _fields_ = (
-        ("classId", ctypes.c_int),
-        ("vtbl", ctypes.c_void_p),
-        ("vvtbl", ctypes.c_void_p),
-        ("protected", ctypes.c_void_p),
-        ("isArray", ctypes.c_bool),
-        ("isCubemap", ctypes.c_bool),
-        ("isCompressed", ctypes.c_bool),
-        ("generateMipmaps", ctypes.c_bool),
-        ("baseWidth", ctypes.c_uint32),
-        ("baseHeight", ctypes.c_uint32),
-        ("baseDepth", ctypes.c_uint32),
-        ("numDimensions", ctypes.c_uint32),
-        ("numLevels", ctypes.c_uint32),
-        ("numLayers", ctypes.c_uint32),
-        ("numFaces", ctypes.c_uint32),
-        ("orientation", ctypes.c_int * 3),
-        ("kvDataHead", ctypes.c_void_p),
-        ("kvDataLen", ctypes.c_uint32),
-        ("kvData", ctypes.c_void_p),
-        ("dataSize", ctypes.c_size_t),
-        ("pData", ctypes.c_void_p),
-        ("vkFormat", ctypes.c_uint32),
-    )
-
-
-def libktx() -> ctypes.CDLL:
-    name = os.environ.get("SATBAKE_LIBKTX") or ctypes.util.find_library("ktx")
-    if not name:
-        _missing("Khronos libktx not found (set SATBAKE_LIBKTX to libktx.so)")
-    lib = ctypes.CDLL(name)
-    lib.ktxTexture2_CreateFromNamedFile.argtypes = [
-        ctypes.c_char_p,
-        ctypes.c_uint,
-        ctypes.POINTER(ctypes.POINTER(_Texture2)),
-    ]
-    lib.ktxTexture2_GetImageOffset.argtypes = [
-        ctypes.POINTER(_Texture2),
-        ctypes.c_uint,
-        ctypes.c_uint,
-        ctypes.c_uint,
-        ctypes.POINTER(ctypes.c_size_t),
-    ]
-    lib.ktxTexture2_GetImageSize.argtypes = [ctypes.POINTER(_Texture2), ctypes.c_uint]
-    lib.ktxTexture2_GetImageSize.restype = ctypes.c_size_t
-    lib.ktxTexture2_Destroy.argtypes = [ctypes.POINTER(_Texture2)]
-    return lib
-
-
-@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
-def test_libktx_loads_inflates_and_addresses_faces(tmp_path, rng, pixel_type, scheme):
-    lib = libktx()
-    chain = cube_chain(rng)
-    path = tmp_path / "cube.ktx2"
-    ktx2.write_ktx2(path, chain, pixel_type, scheme)
-    texture = ctypes.POINTER(_Texture2)()
-    load_image_data = 1  # KTX_TEXTURE_CREATE_LOAD_IMAGE_DATA_BIT (inflates zstd)
-    assert lib.ktxTexture2_CreateFromNamedFile(str(path).encode(), load_image_data, texture) == 0
-    try:
-        t = texture.contents
-        assert t.isCubemap and not t.isArray and t.numFaces == 6 and t.numLayers == 1
-        assert (t.baseWidth, t.baseHeight, t.baseDepth, t.numLevels) == (SIZE, SIZE, 1, 5)
-        assert t.vkFormat == (97 if pixel_type == "half" else 109)
-        assert t.orientation[:2] == [ord("r"), ord("d")]  # KTXorientation parsed
-        dtype = np.float16 if pixel_type == "half" else np.float32
-        for k, level in enumerate(chain):
-            want = expected(level, pixel_type)
-            for face in range(6):
-                offset = ctypes.c_size_t()
-                assert lib.ktxTexture2_GetImageOffset(texture, k, 0, face, offset) == 0
-                size = lib.ktxTexture2_GetImageSize(texture, k)
-                raw = ctypes.string_at(t.pData + offset.value, size)
-                got = np.frombuffer(raw, dtype=dtype).reshape(want.shape[1:]).astype(np.float32)
-                np.testing.assert_array_equal(got, want[face])
-    finally:
-        lib.ktxTexture2_Destroy(texture)
-
-
-class _CreateInfo(ctypes.Structure):
-    """libktx's ktxTextureCreateInfo (ktx.h, KTX-Software 4.x)."""
-
-    _fields_ = (
-        ("glInternalformat", ctypes.c_uint32),
-        ("vkFormat", ctypes.c_uint32),
-        ("pDfd", ctypes.c_void_p),
-        ("baseWidth", ctypes.c_uint32),
-        ("baseHeight", ctypes.c_uint32),
-        ("baseDepth", ctypes.c_uint32),
-        ("numDimensions", ctypes.c_uint32),
-        ("numLevels", ctypes.c_uint32),
-        ("numLayers", ctypes.c_uint32),
-        ("numFaces", ctypes.c_uint32),
-        ("isArray", ctypes.c_bool),
-        ("generateMipmaps", ctypes.c_bool),
-    )
+# --- Khronos libktx, through committed reference files ----------------------------------------
 
 
 @pytest.mark.parametrize("pixel_type", ["half", "float"])
-def test_bytes_equal_libktx_writer(rng, monkeypatch, pixel_type):
-    """libktx's own writer, given the same images and key/values, writes the same file.
+def test_bytes_equal_the_files_khronos_libktx_wrote(rng, monkeypatch, pixel_type):
+    """libktx's own writer, given the same images and key/values, wrote these exact bytes.
 
-    libktx appends `` / libktx <version>`` to KTXwriter; satbake's string is made to match.
+    ``tests/refs/libktx_cube_<type>.ktx2`` were written by Khronos libktx (KTX-Software 4.0.0)
+    from ``cube_chain`` with this test's seed; ``tests/refs/make_libktx_refs.py`` regenerates them
+    and also checks our files with libktx's reader and ``ktx2check``.  libktx appends
+    `` / libktx <version>`` to KTXwriter; satbake's string is made to match for the comparison.
     """
-    lib = libktx()
-    chain = cube_chain(rng)
-    vk_format = 97 if pixel_type == "half" else 109
-    info = _CreateInfo(0, vk_format, None, SIZE, SIZE, 1, 2, len(chain), 1, 6, False, False)
-    texture = ctypes.POINTER(_Texture2)()
-    alloc_storage = 1  # KTX_TEXTURE_CREATE_ALLOC_STORAGE
-    assert lib.ktxTexture2_Create(ctypes.byref(info), alloc_storage, ctypes.byref(texture)) == 0
-    try:
-        for k, level in enumerate(chain):
-            rgba = engine_formats.rgba_texels(level, pixel_type)
-            for face in range(6):
-                image = rgba[face].tobytes()
-                size = ctypes.c_size_t(len(image))
-                assert lib.ktxTexture2_SetImageFromMemory(texture, k, 0, face, image, size) == 0
-        head = ctypes.c_void_p(ctypes.addressof(texture.contents) + _Texture2.kvDataHead.offset)
-        for key, value in ((b"KTXorientation", b"rd\0"), (b"KTXwriter", b"satbake X\0")):
-            assert lib.ktxHashList_AddKVPair(head, key, ctypes.c_uint(len(value)), value) == 0
-        data, length = ctypes.c_void_p(), ctypes.c_size_t()
-        assert lib.ktxTexture2_WriteToMemory(texture, ctypes.byref(data), ctypes.byref(length)) == 0
-        theirs = ctypes.string_at(data, length.value)
-        ctypes.CDLL(None).free(data)
-    finally:
-        lib.ktxTexture2_Destroy(texture)
+    theirs = (ROOT / "tests" / "refs" / f"libktx_cube_{pixel_type}.ktx2").read_bytes()
     writer = theirs[theirs.index(b"KTXwriter\0") + 10 :].split(b"\0")[0].decode()
     assert writer.startswith("satbake X / libktx ")
     monkeypatch.setattr(ktx2, "__version__", writer.removeprefix("satbake "))
-    assert ktx2.encode_ktx2(chain, pixel_type) == theirs
-
-
-@pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)
-def test_khronos_validator(tmp_path, rng, pixel_type, scheme):
-    """``ktx validate`` (4.3+) must pass; KTX-Software 4.0's ktx2check too, but for one rule.
-
-    KTX2 document revision 2 changed the DFD of Zstandard files: ``bytesPlane0`` must now keep the
-    texel size instead of 0.  satbake follows the current revision; ktx2check predates it and
-    reports exactly that, so for zstd files its one expected complaint is accepted.
-    """
-    path = tmp_path / "cube.ktx2"
-    ktx2.write_ktx2(path, cube_chain(rng), pixel_type, scheme)
-    ktx = os.environ.get("SATBAKE_KTX") or shutil.which("ktx")
-    check = os.environ.get("SATBAKE_KTX2CHECK") or shutil.which("ktx2check")
-    if ktx:
-        done = subprocess.run([ktx, "validate", str(path)], capture_output=True, text=True)
-        assert done.returncode == 0, done.stdout + done.stderr
-    if check:
-        done = subprocess.run([check, str(path)], capture_output=True, text=True)
-        issues = [line.strip() for line in done.stdout.splitlines()[1:] if line.strip()]
-        if scheme == "zstd":
-            assert issues == ["ERROR: DFD bytes/plane must be 0 for a supercompressed texture."]
-        else:
-            assert done.returncode == 0 and not issues, done.stdout + done.stderr
-    if not (ktx or check):
-        _missing("no Khronos validator (ktx or ktx2check) on PATH")
+    assert ktx2.encode_ktx2(cube_chain(rng), pixel_type) == theirs
 
 
 # --- writer behaviour (no external reader needed) ------------------------------------------------
