@@ -21,7 +21,8 @@ def main() -> None:
     print(f"faces: N={manifest['face_size']} P={manifest['padding']} M={manifest['texels']}")
     for entry in manifest["files"]:
         extra = f" order {entry['order']} {entry['encoding']}" if entry["role"] == "sat" else ""
-        print(f"  {entry['role']:<5} {entry['path']}[{entry['part']}]{extra}")
+        part = f"[{entry['part']}]" if "part" in entry else ""
+        print(f"  {entry['role']:<10} {entry['path']}{part}{extra}")
     assert (out / "manifest.json").exists()
     print(f"total {manifest['timings']['total']:.2f} s -> {out}")
 

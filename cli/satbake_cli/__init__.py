@@ -1,6 +1,7 @@
 """The ``satbake`` command line: ``main(argv) -> int`` with named exit codes.
 
-Subcommands: ``bake`` (probes -> output folders), ``info`` (what a probe file holds),
+Subcommands: ``bake`` (probes -> output folders), ``watch`` (the watched-folder daemon),
+``info`` (what a probe file holds),
 ``doctor`` (versions and backends on this machine).  Errors a user can cause print one line
 ``satbake: error: <file>: <problem>`` on stderr and exit non-zero
 (see :mod:`satbake_cli.exitcodes`).
@@ -18,7 +19,7 @@ from satbake_cli import exitcodes
 
 def build_parser() -> argparse.ArgumentParser:
     from satbake import __version__
-    from satbake_cli import bake, doctor, info
+    from satbake_cli import bake, doctor, info, verify, watch
 
     parser = argparse.ArgumentParser(
         prog="satbake",
@@ -28,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"satbake {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (bake, info, doctor):
+    for module in (bake, watch, info, doctor, verify):
         module.register(sub)
     return parser
 
@@ -39,11 +40,23 @@ class _LowerLevelFormatter(logging.Formatter):
         return super().format(record)
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is at the time (tests swap it between calls)."""
+
+    @property
+    def stream(self) -> object:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: object) -> None:
+        pass
+
+
 def _configure_logging(quiet: bool) -> None:
     """Library warnings (e.g. an assumed colour space) as ``satbake: warning: ...`` on stderr."""
     logger = logging.getLogger("satbake")
     logger.handlers.clear()
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     handler.setFormatter(_LowerLevelFormatter("satbake: %(levelname)s: %(message)s"))
     logger.addHandler(handler)
     logger.setLevel(logging.ERROR if quiet else logging.WARNING)

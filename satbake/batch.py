@@ -1,0 +1,644 @@
+"""Many probes at once: inputs and globs -> output folders, in parallel within a memory budget.
+
+:func:`bake_many` is what ``satbake bake`` runs.  Each probe is one :class:`Job`; jobs run in
+worker processes (:class:`WorkerPool`: ``concurrent.futures.ProcessPoolExecutor``, spawn start
+method) when there are several workers, else in this process.  A job starts only while the sum of
+the running jobs' :func:`estimate_memory` stays within the budget (``Settings.max_memory``, default
+4 GiB); one job always runs, however large, and then runs alone.  Every job ends in a
+:class:`BakeResult`: a failing probe is reported and never stops the others.  A worker that dies
+(a crash in a native library, the OOM killer) fails only the job that killed it: the jobs that were
+running beside it are retried one at a time, and a job that kills a worker twice is reported as an
+internal error.
+
+Testing hooks (environment, read by every worker; documented in ``docs/pipeline.md``):
+``SATBAKE_FAULT_ENOSPC=FILE`` makes EXR writes fail with ENOSPC (after writing a partial file)
+while the integer in FILE is positive, decrementing it each time; ``SATBAKE_FAULT_SLOW=SECONDS``
+sleeps after the first EXR file of a bake, with the staging folder half written;
+``SATBAKE_FAULT_CRASH=TEXT`` kills the worker process that picks up a probe whose file name
+contains TEXT (worker processes only).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import errno
+import glob
+import logging
+import math
+import multiprocessing
+import os
+import signal
+import struct
+import sys
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from satbake.errors import SatbakeError
+from satbake.settings import Settings
+
+__all__ = [
+    "PROBE_SUFFIXES",
+    "BakeResult",
+    "Job",
+    "WorkerPool",
+    "bake_many",
+    "destinations",
+    "estimate_memory",
+    "expand_inputs",
+    "overall_exit_code",
+    "run_job",
+]
+
+PROBE_SUFFIXES = (".exr", ".hdr", ".rgbe", ".pic", ".tif", ".tiff", ".pfm", ".png", ".jpg", ".jpeg")
+OK, INTERNAL, BAD_INPUT, PARTIAL = 0, 1, 3, 6  # satbake_cli.exitcodes, which imports us not
+BASELINE_BYTES = 160 << 20  # interpreter, numpy, OIIO, OCIO, lookup temporaries
+_CHUNK_BYTES = (1 << 18) * 3 * 8 * 6  # probe.lookup's float64 temporaries per chunk
+
+
+@dataclass(frozen=True)
+class Job:
+    """One probe to bake into ``out`` (all fields picklable: jobs cross process boundaries)."""
+
+    probe: str
+    out: str
+    settings: Settings
+    cache_dir: str | None = None
+    force: bool = False
+    needs: Any = None  # satbake.scene.SceneNeeds | None
+    input_name: str | None = None
+    tag: Any = None  # the caller's reference (the daemon's row id); never read here
+
+
+@dataclass
+class BakeResult:
+    """What happened to one job; :meth:`to_json` is one entry of ``satbake bake --json``."""
+
+    probe: str
+    out: str
+    ok: bool
+    exit_code: int
+    seconds: float
+    error: str = ""
+    error_kind: str = ""  # the error class: ProbeError, OutputError, ... (empty when ok)
+    outcome: str = ""  # baked | reused | unchanged (the cache's word), empty on failure
+    backend: str = ""
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    memory_estimate: int = 0
+    tag: Any = None
+
+    def to_json(self) -> dict[str, Any]:
+        data: dict[str, Any] = {
+            "probe": self.probe,
+            "ok": self.ok,
+            "exit_code": self.exit_code,
+            "seconds": round(self.seconds, 4),
+            "memory_estimate": self.memory_estimate,
+        }
+        if self.ok:
+            data.update(
+                out=self.out,
+                manifest=str(Path(self.out) / "manifest.json"),
+                outcome=self.outcome,
+                backend=self.backend,
+                skipped=self.skipped,
+            )
+        else:
+            data.update(error=self.error, error_kind=self.error_kind)
+        return data
+
+
+# --- inputs and destinations ---------------------------------------------------------------------
+
+
+def expand_inputs(patterns: Iterable[str | os.PathLike[str]]) -> tuple[list[str], list[str]]:
+    """(probe paths, patterns that matched nothing).
+
+    A glob (``*``, ``?``, ``[``; ``**`` recurses) expands to its matching files, sorted; a folder
+    to the probe files directly inside it (:data:`PROBE_SUFFIXES`); anything else is kept as
+    given, so a missing file is reported by its bake.  Duplicates are dropped, order kept.
+    """
+    found: list[str] = []
+    unmatched: list[str] = []
+    for pattern in patterns:
+        text = os.fspath(pattern)
+        if glob.has_magic(text) and "{face}" not in text:
+            matches = sorted(p for p in glob.glob(text, recursive=True) if Path(p).is_file())
+            if not matches:
+                unmatched.append(text)
+            found.extend(matches)
+        elif Path(text).is_dir():
+            inside = sorted(
+                str(p)
+                for p in Path(text).iterdir()
+                if p.is_file() and p.suffix.lower() in PROBE_SUFFIXES
+            )
+            if not inside:
+                unmatched.append(text)
+            found.extend(inside)
+        else:
+            found.append(text)
+    return list(dict.fromkeys(found)), unmatched
+
+
+def destinations(
+    probes: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]
+) -> list[Path]:
+    """``OUT/<stem>``; where stems collide, ``OUT/<parent>_<stem>``, then a ``-<n>`` suffix."""
+    root = Path(out)
+    paths = [Path(os.fspath(p).replace("{face}", "")) for p in probes]
+    stems = [p.stem for p in paths]
+    names = [
+        s if stems.count(s) == 1 else f"{p.parent.name}_{s}"
+        for p, s in zip(paths, stems, strict=True)
+    ]
+    seen: dict[str, int] = {}
+    result = []
+    for name in names:
+        seen[name] = seen.get(name, 0) + 1
+        result.append(root / (name if seen[name] == 1 else f"{name}-{seen[name]}"))
+    return result
+
+
+# --- memory --------------------------------------------------------------------------------------
+
+
+def _auto_face_size(width: int, height: int) -> int:
+    """pipeline.auto_face_size from the header alone (projection guessed from the aspect)."""
+    aspect = width / max(height, 1)
+    if abs(aspect - 2.0) < 0.05:
+        texel = math.pi / height
+    elif abs(aspect - 1.0) < 0.05:
+        texel = 2 * math.pi / height
+    else:  # crosses and strips: a face is the short side over 3 or 1
+        face = min(width, height) / (3 if 0.6 < aspect < 1.5 else 1)
+        texel = math.pi / (2 * max(face, 1))
+    target = 4.0 / max(texel, 1e-9)
+    return int(min(2048, max(64, 2 ** math.floor(math.log2(target)))))
+
+
+def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
+    """Peak bytes one bake of ``probe`` is expected to need, from its header only.
+
+    Source pixels (float32, twice: read + colour conversion), the padded faces, the float64
+    lookup temporaries, and per order the table with its build temporaries (``wrap``: 8 or 16
+    bytes per channel; ``paper`` 4; ``float64`` 8), plus :data:`BASELINE_BYTES`.  The header is
+    parsed here in Python (:func:`image_size`), never by a native library in the calling process,
+    so a malicious file cannot crash the scheduler; an unknown header gives the baseline.
+    """
+    from satbake.paraboloid import padding_for
+
+    path = os.fspath(probe).replace("{face}", "px")
+    width, height = image_size(path) or (0, 0)
+    if not width:
+        return BASELINE_BYTES
+    size = settings.face_size or _auto_face_size(width, height)
+    max_width = settings.max_width or max(1, size // 8)
+    padding = settings.padding
+    if padding is None:
+        padding = padding_for(max(settings.orders), max_width)
+    texels = (size + 2 * padding) ** 2
+    files = 6 if "{face}" in os.fspath(probe) else 1
+    source = files * width * height * 3 * 4 * 2
+    faces = 2 * texels * 3 * 4 * 2
+    tables = 0
+    if "sat" in settings.outputs or "chain" in settings.outputs:
+        for order in settings.orders:
+            per_channel = {"wrap": 8 if order <= 2 else 16, "paper": 4}.get(settings.encoding, 8)
+            tables += 2 * texels * 3 * per_channel * 3
+    return int(BASELINE_BYTES + source + faces + tables + _CHUNK_BYTES)
+
+
+def image_size(path: str | os.PathLike[str]) -> tuple[int, int] | None:
+    """(width, height) from the header of an OpenEXR, Radiance HDR, PFM or PNG file, or None."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16)
+    except OSError:
+        return None
+    try:
+        if head[:4] == b"\x76\x2f\x31\x01":  # OpenEXR: attributes until an empty name
+            at = 8
+            while at < len(head) and head[at] != 0:
+                name_end = head.index(b"\0", at)
+                type_end = head.index(b"\0", name_end + 1)
+                size = struct.unpack_from("<i", head, type_end + 1)[0]
+                value = type_end + 5
+                if head[at:name_end] == b"dataWindow" and size == 16:
+                    x0, y0, x1, y1 = struct.unpack_from("<4i", head, value)
+                    return x1 - x0 + 1, y1 - y0 + 1
+                at = value + size
+            return None
+        if head[:2] == b"#?":  # Radiance: header lines, a blank line, then "-Y H +X W"
+            lines = head.split(b"\n")
+            blank = lines.index(b"")
+            fields = lines[blank + 1].split()
+            axes = {fields[0][1:]: int(fields[1]), fields[2][1:]: int(fields[3])}
+            return axes[b"X"], axes[b"Y"]
+        if head[:2] in (b"PF", b"Pf"):  # PFM: "PF\nW H\nscale\n"
+            width, height = head.split(b"\n")[1].split()[:2]
+            return int(width), int(height)
+        if head[:8] == b"\x89PNG\r\n\x1a\n":
+            width, height = struct.unpack_from(">2I", head, 16)
+            return int(width), int(height)
+    except (ValueError, IndexError, KeyError, struct.error):
+        return None
+    return None
+
+
+# --- running one job -----------------------------------------------------------------------------
+
+
+def run_job(job: Job) -> BakeResult:
+    """Bake one job; never raises (errors become a failed :class:`BakeResult`)."""
+    from satbake.pipeline import bake
+
+    start = time.perf_counter()
+    crash = os.environ.get("SATBAKE_FAULT_CRASH")
+    if crash and crash in os.path.basename(job.probe) and multiprocessing.parent_process():
+        os.kill(os.getpid(), signal.SIGKILL)  # testing hook: a worker dying mid-bake
+    estimate = estimate_memory(job.probe, job.settings)
+    try:
+        manifest = bake(
+            job.probe,
+            job.out,
+            settings=job.settings,
+            cache=job.cache_dir,
+            force=job.force,
+            needs=job.needs,
+            input_name=job.input_name,
+        )
+    except SatbakeError as exc:
+        return BakeResult(
+            job.probe,
+            job.out,
+            False,
+            exc.exit_code,
+            time.perf_counter() - start,
+            str(exc),
+            type(exc).__name__,
+            memory_estimate=estimate,
+            tag=job.tag,
+        )
+    except MemoryError:
+        return BakeResult(
+            job.probe,
+            job.out,
+            False,
+            INTERNAL,
+            time.perf_counter() - start,
+            f"{job.probe}: out of memory (estimate {estimate >> 20} MiB)",
+            "MemoryError",
+            memory_estimate=estimate,
+            tag=job.tag,
+        )
+    except Exception as exc:  # a bug: report it with its traceback, keep going
+        detail = "".join(traceback.format_exception(exc)).rstrip()
+        return BakeResult(
+            job.probe,
+            job.out,
+            False,
+            INTERNAL,
+            time.perf_counter() - start,
+            f"{job.probe}: internal error: {exc!r}\n{detail}",
+            type(exc).__name__,
+            memory_estimate=estimate,
+            tag=job.tag,
+        )
+    return BakeResult(
+        job.probe,
+        job.out,
+        True,
+        OK,
+        time.perf_counter() - start,
+        outcome=manifest.get("cache", {}).get("outcome", "baked"),
+        backend=manifest.get("backend", {}).get("name", ""),
+        skipped=list(manifest.get("skipped", [])),
+        memory_estimate=estimate,
+        tag=job.tag,
+    )
+
+
+def _worker_init(log_format: str, log_level: int) -> None:
+    """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
+    install test faults."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        parent = os.getppid()
+        with contextlib.suppress(Exception):
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # the parent died before the line above
+            os._exit(1)
+    configure_worker_logging(log_format, log_level)
+    install_faults()
+
+
+class _JsonLines(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        import datetime
+        import json
+
+        now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
+        return json.dumps(
+            {
+                "ts": now,
+                "level": record.levelname.lower(),
+                "event": "library",
+                "message": record.getMessage(),
+                "pid": os.getpid(),
+            }
+        )
+
+
+class _Text(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"satbake: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def configure_worker_logging(log_format: str, level: int) -> None:
+    """Library log records on stderr as ``satbake: warning: ...`` lines or JSON lines."""
+    logger = logging.getLogger("satbake")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_JsonLines() if log_format == "json" else _Text())
+    logger.handlers[:] = [handler]
+    logger.setLevel(level)
+    logger.propagate = False
+
+
+def install_faults(env: dict[str, str] | None = None) -> None:
+    """Wrap the EXR writer with the ``SATBAKE_FAULT_*`` hooks (a no-op when none is set)."""
+    env = dict(os.environ if env is None else env)
+    counter = env.get("SATBAKE_FAULT_ENOSPC")
+    slow = float(env.get("SATBAKE_FAULT_SLOW", "0") or 0)
+    if not counter and slow <= 0:
+        return
+    from satbake import pipeline, writers
+    from satbake.errors import OutputError
+
+    original = getattr(writers.write_exr, "__wrapped__", writers.write_exr)
+
+    def faulty_write_exr(path: Path, *args: Any, **kwargs: Any) -> None:
+        if counter and _take_fault(Path(counter)):
+            Path(path).write_bytes(b"v/1\x01partial")  # what a full disk leaves behind
+            err = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+            raise OutputError(f"{path}: cannot write EXR: {err}") from err
+        original(path, *args, **kwargs)
+        if slow > 0 and not any(Path(path).parent.glob("*.exr.slow")):
+            (Path(path).parent / f"{Path(path).name}.slow").touch()
+            time.sleep(slow)
+
+    faulty_write_exr.__wrapped__ = original  # type: ignore[attr-defined]
+    writers.write_exr = faulty_write_exr
+    pipeline.write_exr = faulty_write_exr
+
+
+def _take_fault(counter: Path) -> bool:
+    """Decrement the integer in ``counter`` under a lock; True while it was positive."""
+    import fcntl
+
+    try:
+        with counter.open("r+") as handle:
+            fcntl.flock(handle, fcntl.LOCK_EX)
+            left = int(handle.read().strip() or 0)
+            if left <= 0:
+                return False
+            handle.seek(0)
+            handle.truncate()
+            handle.write(str(left - 1))
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+# --- the pool ------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Running:
+    job: Job
+    estimate: int
+    solo: bool
+
+
+class WorkerPool:
+    """Bounded parallel bakes: at most ``jobs`` at once, within ``budget`` bytes of estimates.
+
+    ``jobs`` 0 runs each job in this process, synchronously, inside :meth:`submit` (for tests
+    and for one-probe runs).  :meth:`poll` returns finished results; :meth:`terminate` kills the
+    workers at once (the daemon's abandon path).  ``on_done`` is called (from a pool thread)
+    whenever a job ends, so a waiting loop can wake up.
+    """
+
+    def __init__(
+        self,
+        jobs: int,
+        budget: int,
+        log_format: str = "text",
+        log_level: int = logging.WARNING,
+        on_done: Callable[[], None] | None = None,
+    ) -> None:
+        self.jobs = jobs
+        self.budget = budget
+        self._log = (log_format, log_level)
+        self._on_done = on_done
+        self._executor: concurrent.futures.ProcessPoolExecutor | None = None
+        self._running: dict[concurrent.futures.Future[BakeResult], _Running] = {}
+        self._done: list[BakeResult] = []
+        self._retry: list[tuple[Job, int]] = []  # jobs caught in a worker crash, run solo
+        self._crashes: dict[int, int] = {}  # id(job) -> crashes seen
+
+    @property
+    def running(self) -> list[Job]:
+        return [r.job for r in self._running.values()]
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._running or self._retry or self._done)
+
+    def used(self) -> int:
+        return sum(r.estimate for r in self._running.values())
+
+    def has_room(self, estimate: int) -> bool:
+        """Whether a job of ``estimate`` bytes may start now."""
+        if self._retry or any(r.solo for r in self._running.values()):
+            return False
+        if self.jobs <= 0 or not self._running:
+            return True
+        return len(self._running) < self.jobs and self.used() + estimate <= self.budget
+
+    def submit(self, job: Job, estimate: int) -> None:
+        if self.jobs <= 0:
+            self._done.append(run_job(job))
+            return
+        self._start(job, estimate, solo=estimate > self.budget)
+
+    def _start(self, job: Job, estimate: int, solo: bool) -> None:
+        if self._executor is None:
+            self._executor = concurrent.futures.ProcessPoolExecutor(
+                max_workers=self.jobs,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_worker_init,
+                initargs=self._log,
+            )
+        try:
+            future = self._executor.submit(run_job, job)
+        except concurrent.futures.process.BrokenProcessPool:
+            self._reset()
+            self._start(job, estimate, solo)
+            return
+        self._running[future] = _Running(job, estimate, solo)
+        if self._on_done is not None:
+            callback = self._on_done
+            future.add_done_callback(lambda _: callback())
+
+    def poll(self, timeout: float | None = None) -> list[BakeResult]:
+        """Results finished since the last call (waits up to ``timeout`` for the first)."""
+        if self._retry and not self._running:
+            job, estimate = self._retry.pop(0)
+            self._start(job, estimate, solo=True)
+        if self._running and not self._done:
+            concurrent.futures.wait(
+                list(self._running), timeout=timeout, return_when="FIRST_COMPLETED"
+            )
+        broken = False
+        for future in [f for f in self._running if f.done()]:
+            running = self._running.pop(future)
+            try:
+                self._done.append(future.result())
+            except concurrent.futures.process.BrokenProcessPool:
+                broken = True
+                self._crashed(running)
+            except Exception as exc:  # pickling problems and the like: a bug, reported
+                self._done.append(self._failure(running.job, f"worker failed: {exc!r}"))
+        if broken:
+            self._reset()
+        done, self._done = self._done, []
+        return done
+
+    def _crashed(self, running: _Running) -> None:
+        key = id(running.job)
+        self._crashes[key] = self._crashes.get(key, 0) + 1
+        if running.solo or self._crashes[key] >= 2:
+            self._done.append(self._failure(running.job, "the worker process died while baking it"))
+        else:
+            self._retry.append((running.job, running.estimate))
+
+    @staticmethod
+    def _failure(job: Job, why: str) -> BakeResult:
+        return BakeResult(
+            job.probe,
+            job.out,
+            False,
+            INTERNAL,
+            0.0,
+            f"{job.probe}: {why}",
+            "WorkerDied",
+            tag=job.tag,
+        )
+
+    def _reset(self) -> None:
+        for future, running in list(self._running.items()):  # the rest of the broken pool
+            self._running.pop(future)
+            self._crashed(running)
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+        self._executor = None
+
+    def terminate(self) -> list[Job]:
+        """Kill every worker now; returns the jobs that were running (abandoned)."""
+        abandoned = self.running + [job for job, _ in self._retry]
+        executor, self._executor = self._executor, None
+        self._running.clear()
+        self._retry.clear()
+        if executor is not None:
+            processes = dict(getattr(executor, "_processes", None) or {})
+            for process in processes.values():
+                with contextlib.suppress(Exception):
+                    process.kill()
+            executor.shutdown(wait=False, cancel_futures=True)
+            for process in processes.values():
+                with contextlib.suppress(Exception):
+                    process.join(timeout=2)
+        return abandoned
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+
+# --- many probes ---------------------------------------------------------------------------------
+
+
+def default_jobs(count: int) -> int:
+    return max(1, min(count, os.cpu_count() or 1))
+
+
+def bake_many(
+    probes: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    settings: Settings,
+    *,
+    jobs: int | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
+    force: bool = False,
+    needs: Any = None,
+    on_result: Callable[[BakeResult], None] | None = None,
+    log_level: int = logging.WARNING,
+) -> list[BakeResult]:
+    """Bake every probe into ``destinations(probes, out)``; results in input order.
+
+    ``jobs`` None: one per CPU (at most one per probe); 1 bakes in this process.  The memory
+    budget is ``settings.max_memory``.  ``cache_dir`` None disables the cache.
+    """
+    names = [os.fspath(p) for p in probes]
+    targets = destinations(names, out)
+    count = len(names)
+    workers = default_jobs(count) if jobs is None else max(1, jobs)
+    cache = None if cache_dir is None else os.fspath(cache_dir)
+    queue = [
+        (i, Job(p, str(t), settings, cache, force, needs, tag=i))
+        for i, (p, t) in enumerate(zip(names, targets, strict=True))
+    ]
+    estimates = {i: estimate_memory(job.probe, settings) for i, job in queue}
+    results: dict[int, BakeResult] = {}
+    if workers == 1 or count <= 1:
+        install_faults()
+    pool = WorkerPool(
+        0 if workers == 1 or count <= 1 else workers, settings.max_memory, "text", log_level
+    )
+    try:
+        while queue or pool.busy:
+            while queue:
+                fits = [k for k, (i, _) in enumerate(queue) if pool.has_room(estimates[i])]
+                if not fits:
+                    break
+                i, job = queue.pop(fits[0])
+                pool.submit(job, estimates[i])
+                if pool.jobs <= 0:
+                    break  # in-process: hand each result over before the next bake
+            for result in pool.poll(timeout=0.5):
+                result.memory_estimate = result.memory_estimate or estimates[result.tag]
+                results[result.tag] = result
+                if on_result is not None:
+                    on_result(result)
+    finally:
+        pool.close()
+    return [results[i] for i in range(count)]
+
+
+def overall_exit_code(results: Sequence[BakeResult]) -> int:
+    """0 all done; one failure kind for every probe: its code; otherwise 6 (partial)."""
+    failed = [r.exit_code for r in results if not r.ok]
+    if not failed:
+        return OK
+    if len(failed) < len(results):
+        return PARTIAL
+    return failed[0] if len(set(failed)) == 1 else PARTIAL

@@ -1,0 +1,235 @@
+"""Many probes: globs, parallel workers within a memory budget, failures reported, exit codes.
+
+Guards against: one bad or crashing probe stopping (or silently dropping) the rest of an asset
+pipeline's bake, parallel bakes exceeding the memory the machine has, and parallel results that
+differ from serial ones.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+from satbake_cli import exitcodes, main
+
+from satbake import batch
+from satbake.batch import BakeResult, Job, WorkerPool, bake_many, estimate_memory, image_size
+from satbake.settings import Settings
+from tests.conftest import EXAMPLE_PROBE, ROOT
+
+SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
+
+
+def _probe(path: Path, value: float, size=(32, 16)) -> Path:
+    width, height = size
+    ramp = np.linspace(0.5, 1.5, width * height * 3, dtype=np.float32).reshape(height, width, 3)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), oiio.ImageSpec(width, height, 3, oiio.FLOAT)), oiio.geterror()
+    out.write_image(ramp * value)
+    out.close()
+    return path
+
+
+def test_expand_inputs_globs_folders_and_unmatched(tmp_path):
+    for name in ("a/one.exr", "a/two.hdr", "a/notes.txt", "b/c/three.exr"):
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_bytes(b"x")
+    found, unmatched = batch.expand_inputs(
+        [
+            str(tmp_path / "a"),
+            str(tmp_path / "**" / "*.exr"),
+            str(tmp_path / "none*.exr"),
+            str(tmp_path / "missing.exr"),
+        ]
+    )
+    names = [Path(p).relative_to(tmp_path).as_posix() for p in found]
+    assert names == ["a/one.exr", "a/two.hdr", "b/c/three.exr", "missing.exr"]
+    assert unmatched == [str(tmp_path / "none*.exr")]
+
+
+def test_destinations_keep_stems_and_separate_collisions(tmp_path):
+    probes = ["x/sky.exr", "y/sky.exr", "sun.hdr", "z/sky.exr", "z/sky.exr"]
+    names = [p.name for p in batch.destinations(probes, tmp_path)]
+    assert names == ["x_sky", "y_sky", "sun", "z_sky", "z_sky-2"]
+
+
+def test_image_size_from_headers_without_native_libraries(tmp_path):
+    for suffix in (".exr", ".hdr", ".pfm", ".png"):
+        path = tmp_path / f"p{suffix}"
+        out = oiio.ImageOutput.create(str(path))
+        fmt = oiio.UINT8 if suffix == ".png" else oiio.FLOAT
+        out.open(str(path), oiio.ImageSpec(40, 20, 3, fmt))
+        out.write_image(np.ones((20, 40, 3), np.float32))
+        out.close()
+        assert image_size(path) == (40, 20), suffix
+    (tmp_path / "junk.exr").write_bytes(b"v/1\x01" + b"\xff" * 64)
+    assert image_size(tmp_path / "junk.exr") is None
+    assert image_size(tmp_path / "missing.exr") is None
+
+
+def test_memory_estimate_grows_with_the_work(tmp_path):
+    probe = _probe(tmp_path / "p.exr", 1.0, size=(256, 128))
+    small = estimate_memory(probe, SETTINGS)
+    assert small > batch.BASELINE_BYTES
+    assert estimate_memory(probe, SETTINGS.replace(face_size=256)) > small
+    assert estimate_memory(probe, SETTINGS.replace(orders=(1, 2, 3))) > small
+    assert estimate_memory(tmp_path / "missing.exr", SETTINGS) == batch.BASELINE_BYTES
+
+
+def test_pool_starts_jobs_only_within_the_budget():
+    """White-box: the admission rule (one job always runs; then count and bytes both bound)."""
+    pool = WorkerPool(jobs=3, budget=100)
+    job = Job("p.exr", "o", SETTINGS)
+    assert pool.has_room(500)  # nothing running: even an over-budget job starts (alone)
+    pool._running[object()] = batch._Running(job, 60, solo=False)  # type: ignore[index]
+    assert not pool.has_room(50) and pool.has_room(40)
+    pool._running[object()] = batch._Running(job, 30, solo=False)  # type: ignore[index]
+    assert pool.has_room(10) and not pool.has_room(11)
+    pool._running[object()] = batch._Running(job, 1, solo=False)  # type: ignore[index]
+    assert not pool.has_room(0)  # three jobs: the worker count is full
+    pool._running.clear()
+    pool._running[object()] = batch._Running(job, 500, solo=True)  # type: ignore[index]
+    assert not pool.has_room(1)  # an over-budget job runs alone
+
+
+def test_parallel_bake_matches_serial_and_reports_failures_in_order(tmp_path):
+    probes = [_probe(tmp_path / "in" / f"p{i}.exr", 1.0 + i) for i in range(4)]
+    bad = tmp_path / "in" / "bad.exr"
+    bad.write_bytes(b"not an exr")
+    inputs = [probes[0], bad, *probes[1:]]
+    start = time.perf_counter()
+    parallel = bake_many(inputs, tmp_path / "par", SETTINGS, jobs=2)
+    t_parallel = time.perf_counter() - start
+    serial = bake_many(inputs, tmp_path / "ser", SETTINGS, jobs=1)
+    assert [r.ok for r in serial] == [r.ok for r in parallel]
+    assert [r.ok for r in parallel] == [True, False, True, True, True]
+    assert [Path(r.probe).name for r in parallel] == [Path(p).name for p in inputs]
+    assert parallel[1].exit_code == exitcodes.BAD_INPUT and "bad.exr" in parallel[1].error
+    for p in probes:
+        a = (tmp_path / "par" / p.stem / "sat_order2.exr").read_bytes()
+        assert a == (tmp_path / "ser" / p.stem / "sat_order2.exr").read_bytes()
+    assert batch.overall_exit_code(parallel) == exitcodes.PARTIAL
+    print(f"\n5 probes (1 bad) on 2 workers: {t_parallel:.2f} s; outputs equal to a serial bake")
+
+
+def test_a_worker_crash_fails_only_its_probe(tmp_path, monkeypatch):
+    """SATBAKE_FAULT_CRASH kills the worker baking 'crash*': the others are retried, then baked."""
+    probes = [_probe(tmp_path / f"p{i}.exr", 1.0 + i) for i in range(3)]
+    crash = _probe(tmp_path / "crash.exr", 9.0)
+    monkeypatch.setenv("SATBAKE_FAULT_CRASH", "crash")
+    results = bake_many(
+        [probes[0], crash, probes[1], probes[2]], tmp_path / "out", SETTINGS, jobs=2
+    )
+    assert [r.ok for r in results] == [True, False, True, True], [r.error for r in results]
+    assert results[1].error_kind == "WorkerDied" and results[1].exit_code == exitcodes.INTERNAL
+    print(f"\nworker crash: 1 probe failed ({results[1].error}), 3 baked")
+
+
+def test_overall_exit_codes():
+    def r(ok: bool, code: int) -> BakeResult:
+        return BakeResult("p", "o", ok, code, 0.0)
+
+    assert batch.overall_exit_code([r(True, 0), r(True, 0)]) == exitcodes.OK
+    assert batch.overall_exit_code([r(False, 3), r(False, 3)]) == exitcodes.BAD_INPUT
+    assert batch.overall_exit_code([r(False, 1)]) == exitcodes.INTERNAL
+    assert batch.overall_exit_code([r(True, 0), r(False, 3)]) == exitcodes.PARTIAL
+    assert batch.overall_exit_code([r(False, 3), r(False, 5)]) == exitcodes.PARTIAL
+
+
+def test_cli_globs_jobs_and_json_summary(tmp_path, capsys):
+    for i in range(3):
+        _probe(tmp_path / "in" / f"sky{i}.exr", 1.0 + i)
+    (tmp_path / "in" / "empty.exr").write_bytes(b"")
+    args = [
+        "bake",
+        str(tmp_path / "in" / "*.exr"),
+        "-o",
+        str(tmp_path / "out"),
+        "--face-size",
+        "16",
+        "--backend",
+        "cpu",
+        "--outputs",
+        "faces,sat",
+        "--json",
+        "--jobs",
+        "2",
+    ]
+    assert main(args) == exitcodes.PARTIAL
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["summary"]["ok"] == 3 and summary["summary"]["failed"] == 1
+    assert summary["summary"]["jobs"] == 2 and summary["exit_code"] == exitcodes.PARTIAL
+    failed = [r for r in summary["results"] if not r["ok"]]
+    assert failed[0]["error_kind"] == "ProbeError" and "empty" in failed[0]["error"]
+    assert main(args) == exitcodes.PARTIAL  # again: the three good ones are unchanged
+    again = json.loads(capsys.readouterr().out)
+    assert again["summary"]["unchanged"] == 3
+    code = main(["bake", str(tmp_path / "nothing*.exr"), "-o", str(tmp_path / "o2")])
+    assert code == exitcodes.BAD_INPUT
+    assert "no probe file matches" in capsys.readouterr().err
+
+
+def test_cli_exit_codes_in_a_real_process(tmp_path):
+    """The documented codes, from a real `satbake` process: 0, 3, 6 and 2."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")])}
+    env.pop("SATBAKE_BACKEND", None)
+    (tmp_path / "bad.exr").write_bytes(b"junk")
+    base = [
+        sys.executable,
+        "-m",
+        "satbake_cli",
+        "bake",
+        "-o",
+        str(tmp_path / "o"),
+        "-q",
+        "--face-size",
+        "16",
+        "--backend",
+        "cpu",
+        "--outputs",
+        "faces,sat",
+        "--jobs",
+        "1",
+    ]
+    cases = {
+        exitcodes.OK: [str(EXAMPLE_PROBE)],
+        exitcodes.BAD_INPUT: [str(tmp_path / "bad.exr")],
+        exitcodes.PARTIAL: [str(EXAMPLE_PROBE), str(tmp_path / "bad.exr")],
+        exitcodes.USAGE: [str(EXAMPLE_PROBE), "--orders", "7"],
+    }
+    for expected, extra in cases.items():
+        result = subprocess.run(
+            [*base, *extra], env=env, capture_output=True, text=True, timeout=120
+        )
+        assert result.returncode == expected, (extra, result.stderr)
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_json_summary_is_the_only_stdout(tmp_path, capsys, jobs):
+    code = main(
+        [
+            "bake",
+            str(EXAMPLE_PROBE),
+            "-o",
+            str(tmp_path),
+            "--face-size",
+            "16",
+            "--backend",
+            "cpu",
+            "--outputs",
+            "faces",
+            "--json",
+            "--jobs",
+            str(jobs),
+        ]
+    )
+    assert code == exitcodes.OK
+    json.loads(capsys.readouterr().out)  # nothing else on stdout
