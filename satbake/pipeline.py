@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 
 from satbake import __version__, backends
+from satbake.cache import Cache, CachingBackend, TableCache, input_sha256, result_class
+from satbake.errors import OutputError
 from satbake.manifest import CONVENTION, MANIFEST_NAME, MANIFEST_VERSION, file_entry
 from satbake.paraboloid import FACE_NAMES, Faces, padding_for, to_dual_paraboloid
 from satbake.probe import Probe, load_probe
@@ -69,17 +71,97 @@ def build_tables(
     for order in settings.orders:
         for face in (0, 1):
             image = np.ascontiguousarray(faces.data[face])
-            plan = plan_encoding(image, order, settings.encoding, min(max_width, image.shape[0] // order))
+            plan = plan_encoding(
+                image, order, settings.encoding, min(max_width, image.shape[0] // order)
+            )
             tables[order, face] = backend.build(image, plan)
     return tables
+
+
+def _open_backend(settings: Settings, tables: TableCache | None) -> Any:
+    """The backend for a stage: through the SAT cache when there is one (satbake.cache)."""
+    if tables is None:
+        return backends.open_backend(settings.backend)
+    return CachingBackend(settings.backend, tables)
+
+
+_PIPELINE_KEYWORDS = ("cache", "force", "needs", "input_name")
 
 
 def bake(probe_path: str | Path, out_dir: str | Path, **settings: Any) -> dict[str, Any]:
     """Bake one probe into the folder ``out_dir`` (replaced atomically); returns the manifest.
 
     ``settings`` are :class:`~satbake.settings.Settings` fields, or ``settings=Settings(...)``.
+    Pipeline keywords: ``cache`` (a folder or :class:`~satbake.cache.Cache`; default None, no
+    cache), ``force`` (ignore cached results and tables, rebuild and re-store them), ``needs``
+    (a :class:`~satbake.scene.SceneNeeds`: skip work the scene does not use, listed in
+    ``skipped``), ``input_name`` (the input path the manifest records).
     """
+    options = {k: settings.pop(k) for k in _PIPELINE_KEYWORDS if k in settings}
     config = settings.pop("settings", None) or Settings.from_mapping(settings)
+    skipped: list[dict[str, Any]] = []
+    extra: dict[str, Any] = {}
+    if options.get("needs") is not None:
+        config, skipped = options["needs"].apply(config)
+        extra["scene"] = options["needs"].decision(config)
+    name = str(options.get("input_name") or _input_name(probe_path))
+    cache = options.get("cache")
+    if cache is None:
+        return _bake(probe_path, Path(out_dir), config, name, skipped, extra=extra)
+    if not isinstance(cache, Cache):
+        cache = Cache(cache)
+    force = bool(options.get("force"))
+    return _cached_bake(probe_path, Path(out_dir), config, name, skipped, cache, force, extra)
+
+
+def _input_name(probe_path: Any) -> str:
+    return str(Path(probe_path if isinstance(probe_path, (str, Path)) else probe_path[0]))
+
+
+def _cached_bake(
+    probe_path: str | Path,
+    out_dir: Path,
+    config: Settings,
+    name: str,
+    skipped: list[dict[str, Any]],
+    cache: Cache,
+    force: bool,
+    extra: dict[str, Any],
+) -> dict[str, Any]:
+    """:func:`_bake` behind the content cache (``satbake.cache``: keys, locks, reuse)."""
+    try:
+        sha = input_sha256(probe_path)
+    except OSError:  # unreadable: the uncached bake raises the proper ProbeError
+        return _bake(probe_path, out_dir, config, name, skipped, extra=extra)
+    klass = result_class(config)
+    key = cache.result_key(sha, config, klass)
+    with cache.locked(out_dir, key):
+        if not force:
+            manifest = cache.unchanged(out_dir, key, name)
+            if manifest is not None:
+                return {**manifest, "cache": {**manifest["cache"], "outcome": "unchanged"}}
+            try:
+                manifest = cache.reuse(key, out_dir, name)
+            except OSError as exc:
+                raise OutputError(f"{out_dir}: cannot write: {exc.strerror or exc}") from exc
+            if manifest is not None:
+                return manifest
+        tables = cache.tables(sha, klass, read=not force)
+        extra["cache"] = {"key": key, "outcome": "baked"}
+        manifest = _bake(probe_path, out_dir, config, name, skipped, tables, extra)
+        cache.store(key, out_dir)
+    return manifest
+
+
+def _bake(
+    probe_path: str | Path,
+    out_dir: Path,
+    config: Settings,
+    name: str,
+    skipped: list[dict[str, Any]],
+    table_cache: TableCache | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     timings: dict[str, float] = {}
     start = time.perf_counter()
     probe = load(probe_path, config)
@@ -94,21 +176,52 @@ def bake(probe_path: str | Path, out_dir: str | Path, **settings: Any) -> dict[s
     backend_info = {"name": "none", "device": ""}
     if "sat" in config.outputs:
         t0 = time.perf_counter()
-        with backends.open_backend(config.backend) as backend:
-            backend_info = {"name": backend.name, "device": backend.device()}
+        with _open_backend(config, table_cache) as backend:
             tables = build_tables(faces, config, max_width, backend)
+            if isinstance(backend, CachingBackend):
+                backend_info = backend.info()
+            else:
+                backend_info = {"name": backend.name, "device": backend.device()}
         timings["sat"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     files: list[dict[str, Any]] = []
-    with staged_directory(Path(out_dir)) as staging:
+    with staged_directory(out_dir) as staging:
         if "faces" in config.outputs:
             files += _write_faces(staging, faces, probe, config)
         for order in config.orders if tables else ():
             files += _write_tables(staging, order, tables, config)
         timings["write"] = time.perf_counter() - t0
+        prefilter = None
+        if {"chain", "irradiance", "sh"} & set(config.outputs):  # satbake.chain (docs/chains.md)
+            from satbake.chain import bake_stage
+
+            t0 = time.perf_counter()
+            with _open_backend(config, table_cache) as backend:
+                if backend_info["name"] == "none":
+                    backend_info = {"name": backend.name, "device": backend.device()}
+                entries, stage_timings, prefilter = bake_stage(
+                    staging, faces, config, backend, _common_attributes(probe, faces), probe
+                )
+            files += entries
+            timings.update(stage_timings)
+            timings["prefilter"] = time.perf_counter() - t0
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
+        manifest["input"]["path"] = name
+        explained = {entry["what"] for entry in skipped}  # a scene's reason beats the generic one
+        manifest["skipped"] = skipped + [
+            e for e in manifest["skipped"] if e["what"] not in explained
+        ]
+        manifest.update(extra or {})
+        if table_cache is not None:
+            manifest["cache"] = {
+                **manifest.get("cache", {}),
+                "tables_built": table_cache.builds,
+                "tables_reused": table_cache.hits,
+            }
+        if prefilter is not None:
+            manifest["prefilter"] = prefilter
         write_json(staging / MANIFEST_NAME, manifest)
     return manifest
 
@@ -122,7 +235,9 @@ def _common_attributes(probe: Probe, faces: Faces) -> dict[str, Any]:
     }
 
 
-def _write_faces(folder: Path, faces: Faces, probe: Probe, settings: Settings) -> list[dict[str, Any]]:
+def _write_faces(
+    folder: Path, faces: Faces, probe: Probe, settings: Settings
+) -> list[dict[str, Any]]:
     name = "faces.exr"
     parts = [
         (FACE_NAMES[f], faces.data[f], {**_common_attributes(probe, faces), "face": FACE_NAMES[f]})
@@ -131,8 +246,15 @@ def _write_faces(folder: Path, faces: Faces, probe: Probe, settings: Settings) -
     write_exr(folder / name, parts, settings.exr_compression)
     shape = list(faces.data.shape[1:])
     return [
-        file_entry("face", name, part=FACE_NAMES[f], face=FACE_NAMES[f], format="exr",
-                   pixel_type="float32", shape=shape)
+        file_entry(
+            "face",
+            name,
+            part=FACE_NAMES[f],
+            face=FACE_NAMES[f],
+            format="exr",
+            pixel_type="float32",
+            shape=shape,
+        )
         for f in (0, 1)
     ]
 
@@ -148,8 +270,16 @@ def _write_tables(
         parts.append((FACE_NAMES[f], table.data, {"face": FACE_NAMES[f], **info}))
         pixel_type = "uint32" if table.data.dtype == np.uint32 else "float32"
         entries.append(
-            file_entry("sat", name, part=FACE_NAMES[f], face=FACE_NAMES[f], format="exr",
-                       pixel_type=pixel_type, shape=list(table.data.shape), **info)
+            file_entry(
+                "sat",
+                name,
+                part=FACE_NAMES[f],
+                face=FACE_NAMES[f],
+                format="exr",
+                pixel_type=pixel_type,
+                shape=list(table.data.shape),
+                **info,
+            )
         )
     write_exr(folder / name, [(n, _storable(d), a) for n, d, a in parts], settings.exr_compression)
     return entries
@@ -171,7 +301,7 @@ def _manifest(
 ) -> dict[str, Any]:
     skipped = [
         {"what": kind, "why": "not requested in outputs"}
-        for kind in ("faces", "sat")
+        for kind in ("faces", "sat", "chain", "irradiance", "sh")
         if kind not in settings.outputs
     ]
     return {

@@ -17,7 +17,11 @@ from typing import Any
 from satbake.errors import SettingsError
 from satbake.sat import ENCODINGS, ORDERS
 
-OUTPUT_KINDS = ("faces", "sat")
+OUTPUT_KINDS = ("faces", "sat", "chain", "irradiance", "sh")
+CHAIN_LOBES = ("ggx", "phong")  # satbake.lobes (docs/chains.md)
+CHAIN_LAYOUTS = ("dual-paraboloid", "cube")  # satbake.chain.LAYOUTS
+DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")  # satbake.diffuse.DIFFUSE_METHODS
+CHAIN_METHODS = ("auto", "paper")  # satbake.chain.plan_levels
 EXR_COMPRESSIONS = ("none", "zip", "zips", "piz", "rle", "b44", "dwaa", "dwab", "pxr24", "zstd")
 
 
@@ -52,6 +56,16 @@ class Settings:
     encoding: str = "wrap"
     max_width: int | None = None
     backend: str = "auto"
+    # Chains and diffuse (satbake.chain / satbake.diffuse, docs/chains.md): roughness levels
+    # k / (levels - 1) unless ``roughness`` lists them; lights brighter than light_threshold x the
+    # mean luminance are integrated exactly.
+    lobe: str = "ggx"
+    levels: int = 6
+    roughness: tuple[float, ...] | None = None
+    chain_layouts: tuple[str, ...] = CHAIN_LAYOUTS
+    chain_method: str = "auto"
+    diffuse_method: str = "brute"
+    light_threshold: float = 8.0
     # Outputs
     outputs: tuple[str, ...] = OUTPUT_KINDS
     exr_compression: str = "zip"
@@ -69,6 +83,7 @@ class Settings:
             raise SettingsError(f"face_size must be in [4, 16384], not {self.face_size}")
         if self.max_width is not None and self.max_width < 1:
             raise SettingsError(f"max_width must be >= 1, not {self.max_width}")
+        self._check_chain()
         unknown = set(self.outputs) - set(OUTPUT_KINDS)
         if unknown:
             raise SettingsError(f"unknown outputs {sorted(unknown)}; expected {OUTPUT_KINDS}")
@@ -77,6 +92,34 @@ class Settings:
                 f"exr_compression must be one of {', '.join(EXR_COMPRESSIONS)}, "
                 f"not {self.exr_compression!r}"
             )
+
+    def _check_chain(self) -> None:
+        if self.lobe not in CHAIN_LOBES:
+            raise SettingsError(f"lobe must be one of {', '.join(CHAIN_LOBES)}, not {self.lobe!r}")
+        if not 1 <= self.levels <= 64:
+            raise SettingsError(f"levels must be in [1, 64], not {self.levels}")
+        if self.roughness is not None:
+            values = tuple(float(r) for r in self.roughness)
+            if not values or any(not 0.0 <= r <= 1.0 for r in values):
+                raise SettingsError(f"roughness values must lie in [0, 1], not {self.roughness}")
+            object.__setattr__(self, "roughness", values)
+        unknown = set(self.chain_layouts) - set(CHAIN_LAYOUTS)
+        if unknown:
+            raise SettingsError(
+                f"unknown chain layouts {sorted(unknown)}; expected {CHAIN_LAYOUTS}"
+            )
+        object.__setattr__(self, "chain_layouts", tuple(self.chain_layouts))
+        if self.chain_method not in CHAIN_METHODS:
+            raise SettingsError(
+                f"chain_method must be one of {', '.join(CHAIN_METHODS)}, not {self.chain_method!r}"
+            )
+        if self.diffuse_method not in DIFFUSE_METHODS:
+            raise SettingsError(
+                f"diffuse_method must be one of {', '.join(DIFFUSE_METHODS)}, "
+                f"not {self.diffuse_method!r}"
+            )
+        if not self.light_threshold > 0.0:
+            raise SettingsError(f"light_threshold must be > 0, not {self.light_threshold}")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> Settings:
@@ -92,6 +135,14 @@ class Settings:
                 converted[key] = tuple(value.split(",") if isinstance(value, str) else value)
         if "orders" in converted:
             converted["orders"] = tuple(int(o) for o in converted["orders"])
+        for key in ("roughness", "chain_layouts"):
+            value = converted.get(key)
+            if isinstance(value, str):
+                value = tuple(x.strip() for x in value.split(",") if x.strip())
+            if value is not None:
+                converted[key] = tuple(value)
+        if converted.get("roughness") is not None:
+            converted["roughness"] = tuple(float(r) for r in converted["roughness"])
         return cls(**converted)
 
     def replace(self, **changes: Any) -> Settings:

@@ -34,7 +34,8 @@ def _csv_floats(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(x) for x in text.split(",") if x)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, not {text!r}") from None
+        message = f"expected comma-separated numbers, not {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
 
 
 def _csv(text: str) -> tuple[str, ...]:

@@ -1,0 +1,150 @@
+"""GL cube maps resampled from dual-paraboloid outputs (chain levels, irradiance).
+
+Addressing is OpenGL's (OpenGL 4.6 table 8.19, implemented in :mod:`satbake.projections`): faces
+``+X, -X, +Y, -Y, +Z, -Z`` (index 0..5, EXR part names ``px nx py ny pz nz``), texel (column i,
+row j) of an ``S x S`` face at pixel coordinates ``(i + 1/2, j + 1/2)``, row 0 at t = 0 (the first
+row GL uploads).  Arrays are ``[6, S, S, 3]`` float32, row 0 first in memory and in files.
+
+Each cube texel is the solid-angle-weighted mean of ``k x k`` stratified sub-samples of the source
+dual-paraboloid image, each read bilinearly by direction (:func:`satbake.diffuse.lookup`).
+``k = 1`` (the texel centre) for prefiltered levels, which are smooth at the texel scale; ``k = 3``
+for the unfiltered level 0, whose texels must stay footprint averages.  Cube size for a
+dual-paraboloid level of N texels: ``S = N / 2`` (at least 8): the cube's texel at a face centre
+(2 / S radians) then matches the paraboloid's at its rim (2 / N) and is 2x finer than at its
+centre (4 / N); 6 S^2 = 1.5 N^2 texels against 2 N^2.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numba
+import numpy as np
+
+from satbake import projections as proj
+
+__all__ = ["CUBE_FACES", "CUBE_FACE_NAMES", "cube_directions", "cube_size", "from_dual_paraboloid"]
+
+CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # EXR part names, GL face order
+CUBE_FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+
+
+def cube_size(dp_size: int) -> int:
+    """Cube face size for a dual-paraboloid level of ``dp_size`` texels: ``max(8, N / 2)``."""
+    return max(8, dp_size // 2)
+
+
+def cube_directions(size: int, sub: int = 1) -> np.ndarray:
+    """Sub-sample directions ``[6, S, S, sub * sub, 3]`` (texel centres for ``sub = 1``)."""
+    offsets = (np.arange(sub) + 0.5) / sub
+    j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+    oy, ox = np.meshgrid(offsets, offsets, indexing="ij")
+    x = i[:, :, None] + ox.ravel()[None, None, :]
+    y = j[:, :, None] + oy.ravel()[None, None, :]
+    faces = np.arange(6)[:, None, None, None]
+    return np.asarray(proj.cube_to_dir(faces, x[None], y[None], size))
+
+
+def texel_directions(size: int) -> np.ndarray:
+    """Texel-centre directions ``[6, S, S, 3]``."""
+    return np.asarray(cube_directions(size, 1)[:, :, :, 0])
+
+
+@lru_cache(maxsize=1)
+def gl_basis() -> np.ndarray:
+    """Per face: major axis, s axis, t axis ``[6, 3, 3]``, read off :func:`projections.cube_to_dir`.
+
+    A face point at pixel (x, y) of an S-texel face is ``major + sc s_axis + tc t_axis`` with
+    ``sc = 2 x / S - 1``, ``tc = 2 y / S - 1`` (then normalised).
+    """
+    out = np.empty((6, 3, 3))
+    for f in range(6):
+        major = proj.cube_to_dir(f, 1.0, 1.0, 2)
+        s_axis = proj.cube_to_dir(f, 2.0, 1.0, 2) * math.sqrt(2.0) - major
+        t_axis = proj.cube_to_dir(f, 1.0, 2.0, 2) * math.sqrt(2.0) - major
+        out[f] = np.rint(np.stack([major, s_axis, t_axis]))
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _resample(
+    faces: np.ndarray, padding: int, size: int, sub: int, basis: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    m = faces.shape[1]
+    n = m - 2 * padding
+    channels = faces.shape[3]
+    for row in numba.prange(6 * size):
+        f = row // size
+        j = row % size
+        for i in range(size):
+            acc = np.zeros(channels)
+            total = 0.0
+            for oy in range(sub):
+                tc = 2.0 * (j + (oy + 0.5) / sub) / size - 1.0
+                for ox in range(sub):
+                    sc = 2.0 * (i + (ox + 0.5) / sub) / size - 1.0
+                    x = basis[f, 0, 0] + sc * basis[f, 1, 0] + tc * basis[f, 2, 0]
+                    y = basis[f, 0, 1] + sc * basis[f, 1, 1] + tc * basis[f, 2, 1]
+                    z = basis[f, 0, 2] + sc * basis[f, 1, 2] + tc * basis[f, 2, 2]
+                    norm = math.sqrt(x * x + y * y + z * z)
+                    weight = 1.0 / (norm * norm * norm)  # solid angle per unit face area
+                    x /= norm
+                    y /= norm
+                    z /= norm
+                    g = 0 if y >= 0.0 else 1
+                    den = 1.0 + abs(y)
+                    px = min(max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
+                    py = min(max((z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
+                    x0 = min(int(np.floor(px)), m - 2)
+                    y0 = min(int(np.floor(py)), m - 2)
+                    fx = px - x0
+                    fy = py - y0
+                    for c in range(channels):
+                        top = faces[g, y0, x0, c] * (1.0 - fx) + faces[g, y0, x0 + 1, c] * fx
+                        bot = (
+                            faces[g, y0 + 1, x0, c] * (1.0 - fx) + faces[g, y0 + 1, x0 + 1, c] * fx
+                        )
+                        acc[c] += weight * (top * (1.0 - fy) + bot * fy)
+                    total += weight
+            for c in range(channels):
+                out[f, j, i, c] = acc[c] / total
+
+
+def from_dual_paraboloid(faces: np.ndarray, padding: int, size: int, sub: int = 1) -> np.ndarray:
+    """Cube faces ``[6, S, S, C]`` float32 from dual-paraboloid images ``[2, M, M, C]``.
+
+    Each texel averages ``sub x sub`` stratified sub-samples weighted by the cube's solid angle
+    per unit area ``(1 + sc^2 + tc^2)^(-3/2)``, each a bilinear read by direction.
+    """
+    data = np.ascontiguousarray(faces, dtype=np.float64)
+    out = np.empty((6, size, size, data.shape[-1]))
+    _resample(data, int(padding), int(size), int(sub), gl_basis(), out)
+    return np.ascontiguousarray(out, dtype=np.float32)
+
+
+def from_source(source: Any, size: int, max_sub: int = 4) -> np.ndarray:
+    """Cube faces ``[6, S, S, 3]`` float32: each texel the solid-angle-weighted mean of
+    ``k x k`` stratified ``source.lookup`` sub-samples (the cube's level 0).
+
+    ``k = ceil(2 texel / source texel)`` at the face centre (2 / S radians), in [2, max_sub]: the
+    rule of :func:`satbake.paraboloid.choose_supersample`, capped for speed.
+    """
+    texel = 2.0 / size
+    k = int(min(max_sub, max(2, math.ceil(2.0 * texel / max(source.texel_angle, 1e-9)))))
+    offsets = (np.arange(k) + 0.5) / k
+    oy, ox = np.meshgrid(offsets, offsets, indexing="ij")
+    out = np.empty((6, size, size, 3), dtype=np.float32)
+    j, i = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
+    for f in range(6):
+        for row0 in range(0, size, 32):  # bounded temporaries
+            jj, ii = j[row0 : row0 + 32], i[row0 : row0 + 32]
+            x = ii[..., None] + ox.ravel()
+            y = jj[..., None] + oy.ravel()
+            u, v = 2.0 * x / size - 1.0, 2.0 * y / size - 1.0
+            weight = (1.0 + u * u + v * v) ** -1.5
+            values = np.asarray(source.lookup(proj.cube_to_dir(f, x, y, size)))
+            total = np.einsum("abk,abkc->abc", weight, values) / weight.sum(axis=-1)[..., None]
+            out[f, row0 : row0 + 32] = total
+    return out

@@ -1,0 +1,737 @@
+"""Spherical harmonics, bright-light extraction, the environment decomposition, and irradiance.
+
+**Decomposition** (:func:`decompose`; shared by the chains and the irradiance).  The dual-paraboloid
+faces ``F`` (``conventions.md`` section 3) are split, texel by texel, into three exact parts::
+
+    F = lights + SH_lmax(residual) + detail
+
+* **lights**: every disc texel whose luminance exceeds ``cap`` gives up its excess (scaled so its
+  chroma is kept), ``F_res = F min(1, cap / lum)``.  ``cap = max(threshold x mean luminance, the
+  luminance of the max_lights-th brightest texel)``.  Each such texel becomes a point light at its
+  centre direction with energy ``(F - F_res) Omega_disc`` (radiance x steradians); lights are
+  integrated *exactly* against any lobe (``sum_l w(R . d_l) E_l / int w``).  A 33000 sun is 26
+  source texels but 56 % of the sunrise probe's energy: no SAT kernel or SH truncation can carry it.
+* **SH**: the residual's real spherical harmonics up to ``lmax`` (projected with exact disc solid
+  angles); prefiltered exactly by the lobe's Funk-Hecke coefficients.
+* **detail** ``= F_res - SH(F_res)``: what only a spatially varying filter (the SATs) can do.
+
+Every part is linear and sums back to ``F`` exactly, so a constant probe gives a constant output
+(no lights, SH_00 only, zero detail) and energy is conserved part by part.  This is the paper's
+offset idea generalised to non-constant offsets (its future work; sat-math.md section 2.3): the SAT
+only filters what the analytic parts cannot.
+
+**SH basis**: real, orthonormal, no Condon-Shortley phase, polar axis world +Z, index
+``l^2 + l + m``; for l <= 2 exactly the polynomials of Sloan (2008) / three.js
+``SphericalHarmonics3`` evaluated on world (x, y, z): ``0.282095, 0.488603 y, 0.488603 z,
+0.488603 x, 1.092548 xy, 1.092548 yz, 0.315392 (3z^2 - 1), 1.092548 xz, 0.546274 (x^2 - y^2)``.
+
+**Irradiance** (reported as ``E / pi``, albedo-1 radiance), methods of :func:`irradiance`:
+
+``brute``       (default) the residual integrated by brute force over 64^2-texel faces (each disc
+                texel a point of exact solid angle) + the lights exactly.  Most accurate.
+``sh9+lights``  SH order 2 of the residual (Ramamoorthi & Hanrahan 2001) + the lights exactly.
+``sh9``         SH order 2 of everything (the classic; rings badly with a sun).
+``paper``       Hensley et al.: one large second-order SAT (tent) lookup per normal on the radiance
+                faces, width variance-matched to the clamped cosine (sigma_s = 0.337 at the pole,
+                x (1 + r^2)), no solid-angle weighting.  Kept as the baseline.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from satbake import paraboloid as pb
+from satbake.lobes import Lobe, ignore_underflow
+
+if TYPE_CHECKING:
+    from satbake.paraboloid import Faces
+
+__all__ = [
+    "DIFFUSE_METHODS",
+    "Environment",
+    "Lights",
+    "decompose",
+    "irradiance",
+    "lights_term",
+    "sh_basis",
+    "sh_json",
+]
+
+DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")
+LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec.709 luminance weights (the default working space)
+DETAIL_SH_ORDER = 32  # lmax of the smooth part removed before SAT filtering (1089 coeffs)
+BRUTE_SIZE = 64  # face size of the brute-force residual (texel 3.6 degrees at the face centre)
+PAPER_SIZE = 64  # face size of the paper's diffuse SAT lookup
+PAPER_SIGMA = 0.337  # clamped-cosine standard deviation in pole s-units (sat-math.md 8.1 / 9.2)
+
+
+# --------------------------------------------------------------------------------------------
+# Real spherical harmonics.
+
+
+def sh_basis(dirs: np.ndarray, lmax: int) -> np.ndarray:
+    """Real orthonormal SH ``[..., (lmax + 1)^2]`` of unit directions (module docstring basis)."""
+    d = np.asarray(dirs, dtype=np.float64)
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    out = np.empty((*d.shape[:-1], (lmax + 1) ** 2))
+    # P_l^m(z) sin^-m(theta) recursion folded into cos(m phi) sin^m, sin(m phi) sin^m polynomials:
+    # c_m + i s_m = (x + i y)^m.
+    cm = [np.ones_like(x)]
+    sm = [np.zeros_like(x)]
+    for _ in range(lmax):
+        cm.append(cm[-1] * x - sm[-1] * y)
+        sm.append(cm[-2] * y + sm[-1] * x)
+    # q[l][m] = P_l^m(z) / sin^m(theta) (associated Legendre without Condon-Shortley phase).
+    q: dict[tuple[int, int], np.ndarray] = {(0, 0): np.ones_like(z)}
+    for m in range(1, lmax + 1):
+        q[m, m] = q[m - 1, m - 1] * (2 * m - 1)
+    for m in range(lmax):
+        q[m + 1, m] = (2 * m + 1) * z * q[m, m]
+    for m in range(lmax + 1):
+        for l in range(m + 2, lmax + 1):
+            q[l, m] = ((2 * l - 1) * z * q[l - 1, m] - (l + m - 1) * q[l - 2, m]) / (l - m)
+    for l in range(lmax + 1):
+        for m in range(-l, l + 1):
+            am = abs(m)
+            k = math.sqrt(
+                (2 * l + 1) / (4 * math.pi) * math.factorial(l - am) / math.factorial(l + am)
+            )
+            if m == 0:
+                out[..., l * l + l] = k * q[l, 0]
+            elif m > 0:
+                out[..., l * l + l + m] = math.sqrt(2.0) * k * cm[am] * q[l, am]
+            else:
+                out[..., l * l + l + m] = math.sqrt(2.0) * k * sm[am] * q[l, am]
+    return out
+
+
+def band_index(lmax: int) -> np.ndarray:
+    """The band l of every SH coefficient index up to ``lmax``."""
+    return np.array([l for l in range(lmax + 1) for _ in range(2 * l + 1)])
+
+
+def sh_project(
+    dirs: np.ndarray, solid_angle: np.ndarray, values: np.ndarray, lmax: int
+) -> np.ndarray:
+    """``c_lm = sum Y_lm(d) v Omega`` ``[(lmax + 1)^2, C]`` over points (numba, any lmax)."""
+    d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
+    v = np.asarray(values, dtype=np.float64)
+    v = v.reshape(d.shape[0], -1) * np.asarray(solid_angle, dtype=np.float64).reshape(-1, 1)
+    blocks = 64
+    partial = np.zeros((blocks, (lmax + 1) ** 2, v.shape[1]))
+    _sh_project_kernel(d, np.ascontiguousarray(v), lmax, partial)
+    return np.asarray(partial.sum(axis=0))
+
+
+@numba.njit(cache=True)
+def _sh_norms(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
+    """``K_lm`` (times sqrt 2 for m != 0) for l, m >= 0, ``[lmax + 1, lmax + 1]``."""
+    out = np.zeros((lmax + 1, lmax + 1))
+    for l in range(lmax + 1):
+        for m in range(l + 1):
+            ratio = 1.0
+            for k in range(l - m + 1, l + m + 1):
+                ratio /= k
+            out[l, m] = math.sqrt((2 * l + 1) / (4.0 * math.pi) * ratio)
+            if m > 0:
+                out[l, m] *= math.sqrt(2.0)
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _sh_eval_kernel(
+    dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])`` (the basis of :func:`sh_basis`)."""
+    norms = _sh_norms(lmax)
+    channels = coeffs.shape[1]
+    for q in numba.prange(dirs.shape[0]):
+        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+        cm = np.empty(lmax + 1)
+        sm = np.empty(lmax + 1)
+        cm[0], sm[0] = 1.0, 0.0
+        for m in range(1, lmax + 1):
+            cm[m] = cm[m - 1] * x - sm[m - 1] * y
+            sm[m] = cm[m - 1] * y + sm[m - 1] * x
+        acc = np.zeros(channels)
+        pmm = 1.0
+        for m in range(lmax + 1):
+            if m > 0:
+                pmm *= 2 * m - 1
+            p_prev = 0.0
+            p = pmm
+            for l in range(m, lmax + 1):
+                if l == m + 1:
+                    p_prev, p = p, (2 * m + 1) * z * pmm
+                elif l > m + 1:
+                    p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                base = l * l + l
+                if m == 0:
+                    v = norms[l, 0] * p
+                    for c in range(channels):
+                        acc[c] += coeffs[base, c] * v
+                else:
+                    vc = norms[l, m] * cm[m] * p
+                    vs = norms[l, m] * sm[m] * p
+                    for c in range(channels):
+                        acc[c] += coeffs[base + m, c] * vc + coeffs[base - m, c] * vs
+        for c in range(channels):
+            out[q, c] = acc[c]
+
+
+@numba.njit(parallel=True, cache=True)
+def _sh_project_kernel(
+    dirs: np.ndarray, values: np.ndarray, lmax: int, partial: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``partial[b] = sum over block b of Y_lm(d) values`` (summed by the caller)."""
+    norms = _sh_norms(lmax)
+    channels = values.shape[1]
+    blocks = partial.shape[0]
+    count = dirs.shape[0]
+    for b in numba.prange(blocks):
+        cm = np.empty(lmax + 1)
+        sm = np.empty(lmax + 1)
+        for q in range(b * count // blocks, (b + 1) * count // blocks):
+            x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+            cm[0], sm[0] = 1.0, 0.0
+            for m in range(1, lmax + 1):
+                cm[m] = cm[m - 1] * x - sm[m - 1] * y
+                sm[m] = cm[m - 1] * y + sm[m - 1] * x
+            pmm = 1.0
+            for m in range(lmax + 1):
+                if m > 0:
+                    pmm *= 2 * m - 1
+                p_prev = 0.0
+                p = pmm
+                for l in range(m, lmax + 1):
+                    if l == m + 1:
+                        p_prev, p = p, (2 * m + 1) * z * pmm
+                    elif l > m + 1:
+                        p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                    base = l * l + l
+                    if m == 0:
+                        v = norms[l, 0] * p
+                        for c in range(channels):
+                            partial[b, base, c] += v * values[q, c]
+                    else:
+                        vc = norms[l, m] * cm[m] * p
+                        vs = norms[l, m] * sm[m] * p
+                        for c in range(channels):
+                            partial[b, base + m, c] += vc * values[q, c]
+                            partial[b, base - m, c] += vs * values[q, c]
+
+
+@numba.njit(parallel=True, cache=True)
+def _sh_eval_faces_kernel(
+    dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """SH at front-face directions ``d`` and their back-face twins ``(x, -y, z)`` at once.
+
+    The twins share z and x, so P_l^m and cos(m phi) terms agree and the sin(m phi) terms
+    change sign: ``out[0] = A + B``, ``out[1] = A - B``.
+    """
+    norms = _sh_norms(lmax)
+    channels = coeffs.shape[1]
+    for q in numba.prange(dirs.shape[0]):
+        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+        cm = np.empty(lmax + 1)
+        sm = np.empty(lmax + 1)
+        cm[0], sm[0] = 1.0, 0.0
+        for m in range(1, lmax + 1):
+            cm[m] = cm[m - 1] * x - sm[m - 1] * y
+            sm[m] = cm[m - 1] * y + sm[m - 1] * x
+        even = np.zeros(channels)
+        odd = np.zeros(channels)
+        pmm = 1.0
+        for m in range(lmax + 1):
+            if m > 0:
+                pmm *= 2 * m - 1
+            p_prev = 0.0
+            p = pmm
+            for l in range(m, lmax + 1):
+                if l == m + 1:
+                    p_prev, p = p, (2 * m + 1) * z * pmm
+                elif l > m + 1:
+                    p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                base = l * l + l
+                if m == 0:
+                    v = norms[l, 0] * p
+                    for c in range(channels):
+                        even[c] += coeffs[base, c] * v
+                else:
+                    vc = norms[l, m] * cm[m] * p
+                    vs = norms[l, m] * sm[m] * p
+                    for c in range(channels):
+                        even[c] += coeffs[base + m, c] * vc
+                        odd[c] += coeffs[base - m, c] * vs
+        for c in range(channels):
+            out[0, q, c] = even[c] + odd[c]
+            out[1, q, c] = even[c] - odd[c]
+
+
+def sh_evaluate_faces(coeffs: np.ndarray, size: int, padding: int) -> np.ndarray:
+    """SH ``[2, M, M, C]`` at every texel centre of both dual-paraboloid faces (one pass)."""
+    lmax = math.isqrt(coeffs.shape[0]) - 1
+    c = pb.coordinates(size, padding)
+    t, s = np.meshgrid(c, c, indexing="ij")
+    front = np.ascontiguousarray(pb.face_to_dir(pb.FRONT, s, t).reshape(-1, 3))
+    out = np.empty((2, front.shape[0], coeffs.shape[1]))
+    _sh_eval_faces_kernel(front, np.ascontiguousarray(coeffs, dtype=np.float64), lmax, out)
+    return out.reshape(2, c.size, c.size, coeffs.shape[1])
+
+
+def sh_evaluate(
+    coeffs: np.ndarray, dirs: np.ndarray, bands: np.ndarray | None = None
+) -> np.ndarray:
+    """``sum_lm Lambda_l c_lm Y_lm(d)`` ``[..., C]``; ``bands`` = Lambda_l (default all 1)."""
+    lmax = math.isqrt(coeffs.shape[0]) - 1
+    weighted = coeffs if bands is None else coeffs * bands[band_index(lmax)][:, None]
+    d = np.asarray(dirs, dtype=np.float64)
+    flat = np.ascontiguousarray(d.reshape(-1, 3))
+    out = np.empty((flat.shape[0], coeffs.shape[1]))
+    _sh_eval_kernel(flat, np.ascontiguousarray(weighted, dtype=np.float64), lmax, out)
+    return out.reshape((*d.shape[:-1], coeffs.shape[1]))
+
+
+# --------------------------------------------------------------------------------------------
+# Lights and the decomposition.
+
+
+@dataclass(frozen=True)
+class Lights:
+    """Point lights: unit ``dirs [B, 3]`` and ``energy [B, 3]`` (radiance x sr, float64)."""
+
+    dirs: np.ndarray
+    energy: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.dirs.shape[0])
+
+    def binned(self, size: int) -> Lights:
+        """Merge lights falling in one texel of a ``size``-texel face: energy sums, direction is the
+        luminance-weighted centroid (renormalised), so the first moment is kept."""
+        if self.count == 0:
+            return self
+        face, s, t = pb.dir_to_face(self.dirs)
+        i = np.clip(((s + 1.0) * 0.5 * size).astype(np.int64), 0, size - 1)
+        j = np.clip(((t + 1.0) * 0.5 * size).astype(np.int64), 0, size - 1)
+        key = (face * size + j) * size + i
+        uniq, inverse = np.unique(key, return_inverse=True)
+        lum = np.maximum(self.energy @ LUMA, 1e-300)
+        energy = np.zeros((uniq.size, 3))
+        centroid = np.zeros((uniq.size, 3))
+        np.add.at(energy, inverse, self.energy)
+        np.add.at(centroid, inverse, self.dirs * lum[:, None])
+        centroid /= np.linalg.norm(centroid, axis=1, keepdims=True)
+        return Lights(centroid, energy)
+
+    def to_json(self, limit: int = 64) -> list[dict[str, object]]:
+        """The brightest ``limit`` lights (after merging per 32^2 texel) as JSON records."""
+        merged = self.binned(32)
+        order = np.argsort(-(merged.energy @ LUMA))[:limit]
+        return [
+            {
+                "direction": [round(float(v), 7) for v in merged.dirs[k]],
+                "energy": [float(v) for v in merged.energy[k]],
+            }
+            for k in order
+        ]
+
+
+@dataclass(frozen=True)
+class Environment:
+    """The decomposed environment (module docstring) at the faces' resolution.
+
+    ``faces`` the source faces; ``residual`` float64 ``[2, M, M, 3]`` (faces minus lights, every
+    texel, padding included); ``lights``; ``cap`` (luminance); ``sh`` the residual's SH up to
+    :data:`DETAIL_SH_ORDER`; ``mean`` the sphere's mean radiance ``[3]``.
+    """
+
+    faces: Faces
+    residual: np.ndarray
+    lights: Lights
+    cap: float
+    sh: np.ndarray
+    mean: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return self.faces.size
+
+    @property
+    def lmax(self) -> int:
+        """Order of the smooth part's SH."""
+        return math.isqrt(self.sh.shape[0]) - 1
+
+    @property
+    def padding(self) -> int:
+        return self.faces.padding
+
+    def residual_interior(self, size: int) -> np.ndarray:
+        """The residual's unpadded faces box-downsampled (solid-angle weighted) to ``size``."""
+        return downsample(self.residual, self.size, self.padding, size)
+
+
+def downsample(data: np.ndarray, size: int, padding: int, new_size: int) -> np.ndarray:
+    """Unpadded faces ``[2, n, n, C]`` at ``new_size`` from padded ``[2, M, M, C]`` at ``size``.
+
+    Each new texel is the solid-angle-weighted mean of the ``b x b`` texels it covers
+    (``b = size / new_size``, an integer): exact for energy.
+    """
+    if size % new_size:
+        raise ValueError(f"face size {size} is not a multiple of {new_size}")
+    b = size // new_size
+    inner = np.asarray(
+        data[:, padding : padding + size, padding : padding + size], dtype=np.float64
+    )
+    if b == 1:
+        return inner
+    omega = pb.texel_solid_angles(size, 0)
+    channels = inner.shape[-1]
+    weighted = (inner * omega[None, :, :, None]).reshape(2, new_size, b, new_size, b, channels)
+    total = omega.reshape(new_size, b, new_size, b).sum(axis=(1, 3))
+    return np.asarray(weighted.sum(axis=(2, 4)) / total[None, :, :, None])
+
+
+def face_grid(size: int, padding: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Texel-centre ``s``, ``t`` ``[M, M]`` and directions ``[2, M, M, 3]`` of both faces."""
+    c = pb.coordinates(size, padding)
+    t, s = np.meshgrid(c, c, indexing="ij")
+    dirs = np.stack([pb.face_to_dir(f, s, t) for f in (pb.FRONT, pb.BACK)])
+    return s, t, dirs
+
+
+def extend(interior: np.ndarray, padding: int) -> np.ndarray:
+    """Pad unpadded faces ``[2, n, n, C]`` by ``padding`` texels filled by inversion.
+
+    A texel outside the square lies beyond the rim (r > 1): it is the direction whose coordinates
+    on the other face are ``(s, t) / r^2`` (r' < 1), read there bilinearly (conventions.md
+    section 3: never clamped).
+    """
+    n = interior.shape[1]
+    m = n + 2 * padding
+    out = np.empty((2, m, m, interior.shape[-1]), dtype=np.float64)
+    out[:, padding : padding + n, padding : padding + n] = interior
+    if padding == 0:
+        return out
+    c = pb.coordinates(n, padding)
+    t, s = np.meshgrid(c, c, indexing="ij")
+    outside = np.ones((m, m), dtype=bool)
+    outside[padding : padding + n, padding : padding + n] = False
+    for face in (pb.FRONT, pb.BACK):
+        dirs = pb.face_to_dir(face, s[outside], t[outside])
+        out[face][outside] = lookup(interior, 0, dirs)
+    return out
+
+
+def bilinear(image: np.ndarray, s: np.ndarray, t: np.ndarray, padding: int = 0) -> np.ndarray:
+    """Bilinear read of one face ``[M, M, C]`` (N = M - 2 padding) at (s, t); clamps at the edge."""
+    m = image.shape[0]
+    n = m - 2 * padding
+    x = np.clip((np.asarray(s) + 1.0) * 0.5 * n - 0.5 + padding, 0.0, m - 1.0)
+    y = np.clip((np.asarray(t) + 1.0) * 0.5 * n - 0.5 + padding, 0.0, m - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), m - 2)
+    y0 = np.minimum(np.floor(y).astype(np.int64), m - 2)
+    fx = (x - x0)[..., None]
+    fy = (y - y0)[..., None]
+    top = image[y0, x0] * (1.0 - fx) + image[y0, x0 + 1] * fx
+    bottom = image[y0 + 1, x0] * (1.0 - fx) + image[y0 + 1, x0 + 1] * fx
+    return np.asarray(top * (1.0 - fy) + bottom * fy)
+
+
+@numba.njit(parallel=True, cache=True)
+def _lookup_kernel(
+    faces: np.ndarray, padding: int, dirs: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    m = faces.shape[1]
+    n = m - 2 * padding
+    for q in numba.prange(dirs.shape[0]):
+        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+        f = 0 if y >= 0.0 else 1
+        den = 1.0 + abs(y)
+        px = min(max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
+        py = min(max((z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
+        x0 = min(int(np.floor(px)), m - 2)
+        y0 = min(int(np.floor(py)), m - 2)
+        fx = px - x0
+        fy = py - y0
+        for c in range(faces.shape[3]):
+            top = faces[f, y0, x0, c] * (1.0 - fx) + faces[f, y0, x0 + 1, c] * fx
+            bottom = faces[f, y0 + 1, x0, c] * (1.0 - fx) + faces[f, y0 + 1, x0 + 1, c] * fx
+            out[q, c] = top * (1.0 - fy) + bottom * fy
+
+
+def lookup(faces: np.ndarray, padding: int, dirs: np.ndarray) -> np.ndarray:
+    """Bilinear lookup ``[..., C]`` of dual-paraboloid images ``[2, M, M, C]`` by direction.
+
+    The face is chosen by the sign of y (front for y >= 0) and read at r <= 1; reads clamp at
+    the image edge (only the disc's four touching points come within half a texel of it).
+    """
+    d = np.asarray(dirs, dtype=np.float64)
+    flat = np.ascontiguousarray(d.reshape(-1, 3))
+    out = np.empty((flat.shape[0], faces.shape[-1]))
+    _lookup_kernel(np.ascontiguousarray(faces, dtype=np.float64), int(padding), flat, out)
+    return out.reshape((*d.shape[:-1], faces.shape[-1]))
+
+
+@ignore_underflow
+def decompose(
+    faces: Faces, threshold: float = 8.0, max_lights: int = 1024, lmax: int = DETAIL_SH_ORDER
+) -> Environment:
+    """Split ``faces`` into lights, residual and the residual's SH (module docstring)."""
+    data = np.asarray(faces.data, dtype=np.float64)
+    disc = pb.disc_solid_angles(faces.size, faces.padding)
+    lum = data @ LUMA
+    mean = np.einsum("fjic,ji->c", data, disc) / (4.0 * math.pi)
+    mean_lum = float(mean @ LUMA)
+    inside = np.broadcast_to(disc > 0.0, lum.shape)
+    disc_lum = lum[inside]
+    cap = threshold * max(mean_lum, 1e-30)
+    if disc_lum.size > max_lights:
+        cap = max(
+            cap, float(np.partition(disc_lum, disc_lum.size - max_lights - 1)[-max_lights - 1])
+        )
+    scale = np.where(lum > cap, cap / np.maximum(lum, 1e-300), 1.0)
+    residual = data * scale[..., None]
+    excess = data - residual
+    _, _, dirs = face_grid(faces.size, faces.padding)
+    bright = inside & (lum > cap)
+    lights = Lights(
+        np.ascontiguousarray(dirs[bright]),
+        np.ascontiguousarray(excess[bright] * np.broadcast_to(disc, lum.shape)[bright][:, None]),
+    )
+    # SH of the residual from a 128-texel downsample (the SH of a 128^2 face is exact to l = 8
+    # well below the decomposition's needs: any error just moves signal between SH and detail).
+    small = min(faces.size, 128)
+    while faces.size % small:
+        small //= 2
+    low = downsample(residual, faces.size, faces.padding, small)
+    _, _, low_dirs = face_grid(small, 0)
+    low_disc = pb.disc_solid_angles(small, 0)
+    # Project the residual minus its exact mean and put the mean into c_00 by hand: a constant
+    # then has exactly no l > 0 content (the quadrature would alias ~1e-4 of it into them).
+    res_mean = np.einsum("fjic,ji->c", residual, disc) / (4.0 * math.pi)
+    omega = np.broadcast_to(low_disc, low.shape[:3])
+    sh = sh_project(low_dirs, omega, low - res_mean, lmax)
+    sh[0] = res_mean * math.sqrt(4.0 * math.pi)
+    return Environment(faces, residual, lights, cap, sh, mean)
+
+
+@numba.njit(parallel=True, cache=True)
+def _light_sums(
+    queries: np.ndarray, dirs: np.ndarray, energy: np.ndarray, kind: int, param: float
+) -> np.ndarray:  # pragma: no cover - compiled
+    out = np.zeros((queries.shape[0], 3))
+    for q in numba.prange(queries.shape[0]):
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for k in range(dirs.shape[0]):
+            c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
+            if c <= 0.0:
+                continue
+            if kind == 0:
+                a2 = param * param
+                den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
+                w = c / (den * den)
+            elif kind == 1:
+                w = c**param
+            else:
+                w = c
+            r += w * energy[k, 0]
+            g += w * energy[k, 1]
+            b += w * energy[k, 2]
+        out[q, 0] = r
+        out[q, 1] = g
+        out[q, 2] = b
+    return out
+
+
+def lights_term(lights: Lights, dirs: np.ndarray, lobe: Lobe) -> np.ndarray:
+    """``sum_l w(R . d_l) E_l / int w dOmega`` ``[..., 3]``: the lights prefiltered exactly."""
+    d = np.asarray(dirs, dtype=np.float64)
+    if lights.count == 0:
+        return np.zeros(d.shape)
+    q = np.ascontiguousarray(d.reshape(-1, 3))
+    sums = _light_sums(
+        q,
+        np.ascontiguousarray(lights.dirs),
+        np.ascontiguousarray(lights.energy),
+        lobe.kind_code,
+        float(lobe.parameter),
+    )
+    return np.asarray((sums / lobe.integral).reshape(d.shape))
+
+
+@numba.njit(parallel=True, cache=True)
+def _point_ratio(
+    queries: np.ndarray,
+    dirs: np.ndarray,
+    values: np.ndarray,
+    omega: np.ndarray,
+    kind: int,
+    param: float,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``sum w v Omega / sum w Omega`` per query over points (the normalised brute force)."""
+    out = np.zeros((queries.shape[0], 3))
+    for q in numba.prange(queries.shape[0]):
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        n = 0.0
+        for k in range(dirs.shape[0]):
+            c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
+            if c <= 0.0:
+                continue
+            if kind == 0:
+                a2 = param * param
+                den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
+                w = c / (den * den) * omega[k]
+            elif kind == 1:
+                w = c**param * omega[k]
+            else:
+                w = c * omega[k]
+            r += w * values[k, 0]
+            g += w * values[k, 1]
+            b += w * values[k, 2]
+            n += w
+        if n > 0.0:
+            out[q, 0] = r / n
+            out[q, 1] = g / n
+            out[q, 2] = b / n
+    return out
+
+
+@ignore_underflow
+def brute_residual(
+    env: Environment, dirs: np.ndarray, lobe: Lobe, size: int = BRUTE_SIZE
+) -> np.ndarray:
+    """The residual prefiltered by brute force over ``size``-texel faces (normalised), ``[..., 3]``.
+
+    Every disc texel of both faces is a point at its centre with its exact disc solid angle; the
+    sum is normalised by the same quadrature of the lobe, so a constant comes back exactly.
+    """
+    size = min(size, env.size)
+    while env.size % size:
+        size //= 2
+    low = env.residual_interior(size)
+    _, _, low_dirs = face_grid(size, 0)
+    disc = pb.disc_solid_angles(size, 0)
+    keep = np.broadcast_to(disc > 0, low.shape[:3])
+    d = np.asarray(dirs, dtype=np.float64)
+    q = np.ascontiguousarray(d.reshape(-1, 3))
+    out = _point_ratio(
+        q,
+        np.ascontiguousarray(low_dirs[keep]),
+        np.ascontiguousarray(low[keep]),
+        np.ascontiguousarray(np.broadcast_to(disc, keep.shape)[keep]),
+        lobe.kind_code,
+        float(lobe.parameter),
+    )
+    return np.asarray(out.reshape(d.shape))
+
+
+# --------------------------------------------------------------------------------------------
+# Irradiance.
+
+
+def _paper(env: Environment, dirs: np.ndarray, backend: Any, encoding: str) -> np.ndarray:
+    """Hensley et al.'s diffuse: one order-2 SAT lookup of the radiance faces per normal.
+
+    Faces at :data:`PAPER_SIZE`, width from the clamped cosine's variance in pole s-units,
+    ``sigma_tex = 0.337 (1 + r^2) N / 2``, ``w = sqrt(6 sigma_tex^2 + 1)`` (sat-math.md 8.2),
+    floor/ceil blended; the normal's texel is the nearest one (the paper's per-pixel lookup).
+    """
+    from satbake.sat import plan_encoding
+
+    size = min(PAPER_SIZE, env.size)
+    while env.size % size:
+        size //= 2
+    full = np.asarray(env.faces.data, dtype=np.float64)
+    interior = downsample(full, env.size, env.padding, size)
+    sigma_rim = PAPER_SIGMA * 2.0 * size / 2.0
+    w_max = math.ceil(math.sqrt(6.0 * sigma_rim**2 + 1.0)) + 1
+    padding = pb.padding_for(2, w_max) + 1
+    image = extend(interior, padding).astype(np.float32)
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    face, s, t = pb.dir_to_face(d)
+    n = size
+    col = np.clip(np.floor((s + 1.0) * 0.5 * n), 0, n - 1).astype(np.int64) + padding
+    row = np.clip(np.floor((t + 1.0) * 0.5 * n), 0, n - 1).astype(np.int64) + padding
+    c = pb.coordinates(n, padding)
+    r2 = c[col] ** 2 + c[row] ** 2
+    sigma = PAPER_SIGMA * (1.0 + r2) * n / 2.0
+    width = np.sqrt(6.0 * sigma**2 + 1.0)
+    w0 = np.floor(width).astype(np.int64)
+    frac = width - w0
+    out = np.empty((d.shape[0], 3))
+    build = backend.build
+    for f in (pb.FRONT, pb.BACK):
+        img = np.ascontiguousarray(image[f])
+        table = build(img, plan_encoding(img, 2, encoding, w_max))
+        sel = face == f
+        lo = table.sample(row[sel], col[sel], w0[sel])
+        hi = table.sample(row[sel], col[sel], w0[sel] + 1)
+        out[sel] = lo * (1.0 - frac[sel, None]) + hi * frac[sel, None]
+    return out.reshape(np.shape(dirs))
+
+
+@ignore_underflow
+def irradiance(
+    env: Environment,
+    dirs: np.ndarray,
+    method: str = "brute",
+    backend: object | None = None,
+    encoding: str = "wrap",
+) -> np.ndarray:
+    """``E(N) / pi`` ``[..., 3]`` at unit normals ``dirs`` by ``method`` (module docstring)."""
+    cosine = Lobe("cosine", 1.0)
+    if method == "brute":
+        return brute_residual(env, dirs, cosine) + lights_term(env.lights, dirs, cosine)
+    if method == "sh9+lights":
+        bands = cosine.funk_hecke(2)
+        return sh_evaluate(env.sh[:9], dirs, bands) + lights_term(env.lights, dirs, cosine)
+    if method == "sh9":
+        bands = cosine.funk_hecke(2)
+        return sh_evaluate(total_sh(env, 2), dirs, bands)
+    if method == "paper":
+        if backend is None:
+            raise ValueError("the paper's diffuse method needs a backend to build its SAT")
+        return _paper(env, dirs, backend, encoding)
+    raise ValueError(f"diffuse method must be one of {', '.join(DIFFUSE_METHODS)}, not {method!r}")
+
+
+def total_sh(env: Environment, lmax: int) -> np.ndarray:
+    """SH of the whole environment (residual + lights) up to ``lmax`` ``[(lmax + 1)^2, 3]``."""
+    lights = env.lights
+    out = env.sh[: (lmax + 1) ** 2].copy()
+    if lights.count:
+        out += sh_basis(lights.dirs, lmax).T @ lights.energy
+    return out
+
+
+def sh_json(env: Environment) -> dict[str, Any]:
+    """The ``sh.json`` document: SH9 of the radiance and of ``E / pi``, plus the lights."""
+    cosine_bands = Lobe("cosine", 1.0).funk_hecke(2)[band_index(2)][:, None]
+    radiance = total_sh(env, 2)
+    residual = env.sh[:9]
+    return {
+        "basis": "real orthonormal SH, l <= 2, index l*l+l+m, no Condon-Shortley phase, on world "
+        "(x, y, z) with +Y up: 0.282095, 0.488603 y, 0.488603 z, 0.488603 x, "
+        "1.092548 xy, 1.092548 yz, 0.315392 (3z^2-1), 1.092548 xz, 0.546274 (x^2-y^2)",
+        "convention": "conventions.md section 1 (right-handed, +Y up)",
+        "radiance": [[float(v) for v in row] for row in radiance],
+        "irradiance_over_pi": [[float(v) for v in row] for row in radiance * cosine_bands],
+        "residual_radiance": [[float(v) for v in row] for row in residual],
+        "residual_irradiance_over_pi": [[float(v) for v in row] for row in residual * cosine_bands],
+        "lights": env.lights.to_json(),
+        "lights_note": "E/pi(N) = SH(residual_irradiance_over_pi)(N) + sum_l max(N.d_l, 0) "
+        "energy_l / pi; energy in radiance x steradians",
+        "light_cap_luminance": env.cap,
+    }

@@ -1,0 +1,243 @@
+"""Float64 brute-force ground truth over a probe's *source* texels: the oracle of every chain.
+
+Every estimate satbake writes (chain levels, irradiance) is checked against these sums, evaluated
+in float64 over every texel of the probe as it was read (``Probe.pixels``), never over the faces:
+
+* prefiltered radiance for a lobe ``w(R . l)`` (GGX split sum or Phong, :mod:`satbake.lobes`)::
+
+      L_pre(R) = sum_t w(R . d_t) L_t Omega_t / sum_t w(R . d_t) Omega_t
+
+  which is ``conventions.md`` section 5 with the integral replaced by the source texels' midpoint
+  rule (texel-centre direction ``d_t``, exact texel solid angle ``Omega_t``, radiance ``L_t``).  The
+  same quadrature in numerator and denominator makes a constant probe come back exactly;
+* irradiance ``E(N) = sum_t max(N . d_t, 0) L_t Omega_t`` (W m^-2 sr^0 units of the probe times
+  steradians; outputs report ``E / pi``);
+* the footprint average of an output texel (level r = 0, where the lobe is a delta): the
+  solid-angle-weighted mean of ``Probe.lookup`` over the texel, ``k x k`` stratified sub-samples.
+
+Texel directions and solid angles (world frame, after the probe's ``rotate`` / ``flip_x``):
+equirect from ``conventions.md`` section 2 (row band ``dphi (cos theta0 - cos theta1)``, exact),
+cube layouts from :mod:`satbake.projections` (exact corner formula).  Disc maps (angular, mirror
+ball) are resampled once to an equirect grid of twice their angular resolution by ``Probe.lookup``
+(documented approximation: bilinear, not their own texels).
+
+The sums run in numba (``prange`` over queries, float64 throughout, one fixed summation order per
+query, so results are deterministic for any thread count).  Cost: ``queries x texels`` kernel
+evaluations, about 1 ns each per core: 1000 queries over a 1024 x 512 probe take ~0.3 s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numba
+import numpy as np
+
+from satbake import paraboloid as pb
+from satbake import projections as proj
+
+if TYPE_CHECKING:
+    from satbake.lobes import Lobe
+
+__all__ = [
+    "LobeQuery",
+    "SourceTexels",
+    "footprint_average",
+    "irradiance",
+    "prefiltered",
+    "source_texels",
+]
+
+# Lobe kinds understood by the numba kernel (weights per unit solid angle, unnormalised).
+KIND_GGX = 0  # D_GGX(h; alpha) max(c, 0) with n.h = sqrt((1 + c) / 2)   (param = alpha)
+KIND_PHONG = 1  # max(c, 0)^n                                              (param = n)
+KIND_COSINE = 2  # max(c, 0): irradiance (numerator only)
+
+_QUERY_CHUNK = 4096
+
+
+class LobeQuery(Protocol):
+    """What :func:`prefiltered` needs from a lobe (a :class:`satbake.lobes.Lobe`)."""
+
+    @property
+    def kind_code(self) -> int: ...
+
+    @property
+    def parameter(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class SourceTexels:
+    """The probe's texels as a point set: world directions, solid angles (sr), radiance.
+
+    ``dirs`` float64 ``[T, 3]`` unit vectors, ``solid_angle`` float64 ``[T]`` (sums to 4 pi up to
+    rounding), ``radiance`` float64 ``[T, 3]``.
+    """
+
+    dirs: np.ndarray
+    solid_angle: np.ndarray
+    radiance: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.solid_angle.shape[0])
+
+    def mean_radiance(self) -> np.ndarray:
+        """Solid-angle-weighted mean radiance over the sphere, float64 ``[3]``."""
+        return np.asarray(self.solid_angle @ self.radiance / self.solid_angle.sum())
+
+    def subset(self, mask: np.ndarray) -> SourceTexels:
+        return SourceTexels(self.dirs[mask], self.solid_angle[mask], self.radiance[mask])
+
+
+def equirect_texels(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Texel-centre directions ``[H * W, 3]`` and exact solid angles ``[H * W]`` (row-major).
+
+    Centre of (column i, row j): u = (i + 1/2) / W, v = (j + 1/2) / H, theta = pi v,
+    phi = 2 pi (u - 1/2); row band solid angle ``(2 pi / W) (cos theta_j - cos theta_(j+1))``.
+    """
+    j, i = np.meshgrid(np.arange(height) + 0.5, np.arange(width) + 0.5, indexing="ij")
+    dirs = proj.equirect_to_dir(i, j, width, height).reshape(-1, 3)
+    cos_edges = np.cos(np.pi * np.arange(height + 1) / height)
+    band = (cos_edges[:-1] - cos_edges[1:]) * (2.0 * np.pi / width)
+    return dirs, np.repeat(band, width)
+
+
+def _world_from_source(probe: Any) -> np.ndarray:
+    """Matrix taking source directions to world directions (inverse of the probe's lookup map).
+
+    ``Probe.lookup`` mirrors (``flip_x``) and then turns ``rotate_deg`` about +Y: it reads the
+    source at ``F R_y(-rotate) d``; the inverse of that orthogonal map is its transpose.
+    """
+    angle = math.radians(float(getattr(probe, "rotate_deg", 0.0)))
+    c, s = math.cos(angle), math.sin(angle)
+    unrotate = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+    flip = np.diag([-1.0 if getattr(probe, "flip_x", False) else 1.0, 1.0, 1.0])
+    return np.asarray((flip @ unrotate).T)
+
+
+def source_texels(probe: Any) -> SourceTexels:
+    """The texels of a :class:`satbake.probe.Probe` (or any object with ``projection``, ``pixels``).
+
+    Cube layouts: faces ``[6, S, S, 3]`` in GL order, texel centres at ``(i + 1/2, j + 1/2)``.
+    """
+    projection = str(getattr(probe, "projection", "equirect"))
+    pixels = np.asarray(probe.pixels)
+    if projection == "equirect":
+        height, width = pixels.shape[:2]
+        dirs, omega = equirect_texels(height, width)
+        radiance = pixels.reshape(-1, 3).astype(np.float64)
+    elif pixels.ndim == 4:  # cube layouts: GL faces
+        size = pixels.shape[1]
+        face, j, i = np.meshgrid(np.arange(6), np.arange(size), np.arange(size), indexing="ij")
+        dirs = proj.cube_to_dir(face, i + 0.5, j + 0.5, size).reshape(-1, 3)
+        omega = np.tile(proj.cube_texel_solid_angles(size).ravel(), 6)
+        radiance = pixels.reshape(-1, 3).astype(np.float64)
+    else:  # disc maps: resample to an equirect grid twice as fine as the map's own texels
+        lookup = probe.lookup
+        height = int(min(4096, max(64, 2 * pixels.shape[0])))
+        dirs, omega = equirect_texels(height, 2 * height)
+        radiance = np.asarray(lookup(dirs), dtype=np.float64)
+        return SourceTexels(dirs, omega, radiance)  # lookup already works in world directions
+    world = _world_from_source(probe)
+    return SourceTexels(np.ascontiguousarray(dirs @ world.T), omega, radiance)
+
+
+@numba.njit(cache=True, inline="always")
+def _weight(kind: int, param: float, c: float) -> float:
+    """Unnormalised lobe weight per unit solid angle at cos(angle to the lobe axis) ``c``."""
+    if c <= 0.0:
+        return 0.0
+    if kind == KIND_GGX:
+        a2 = param * param
+        den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
+        return c / (den * den)
+    if kind == KIND_PHONG:
+        return c**param
+    return c
+
+
+@numba.njit(parallel=True, cache=True)
+def _lobe_sums(
+    queries: np.ndarray,
+    dirs: np.ndarray,
+    omega_radiance: np.ndarray,
+    omega: np.ndarray,
+    kind: int,
+    param: float,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """Per query: ``[sum w L Omega (3 channels), sum w Omega]`` in float64."""
+    q_count = queries.shape[0]
+    t_count = dirs.shape[0]
+    out = np.zeros((q_count, 4))
+    for q in numba.prange(q_count):
+        qx, qy, qz = queries[q, 0], queries[q, 1], queries[q, 2]
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        n = 0.0
+        for t in range(t_count):
+            c = qx * dirs[t, 0] + qy * dirs[t, 1] + qz * dirs[t, 2]
+            if c <= 0.0:
+                continue
+            w = _weight(kind, param, c)
+            r += w * omega_radiance[t, 0]
+            g += w * omega_radiance[t, 1]
+            b += w * omega_radiance[t, 2]
+            n += w * omega[t]
+        out[q, 0] = r
+        out[q, 1] = g
+        out[q, 2] = b
+        out[q, 3] = n
+    return out
+
+
+def _sums(source: SourceTexels, queries: np.ndarray, kind: int, param: float) -> np.ndarray:
+    q = np.ascontiguousarray(np.asarray(queries, dtype=np.float64).reshape(-1, 3))
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    weighted = np.ascontiguousarray(source.radiance * source.solid_angle[:, None])
+    dirs = np.ascontiguousarray(source.dirs)
+    omega = np.ascontiguousarray(source.solid_angle)
+    out = np.empty((q.shape[0], 4))
+    for start in range(0, q.shape[0], _QUERY_CHUNK):
+        sl = slice(start, start + _QUERY_CHUNK)
+        out[sl] = _lobe_sums(q[sl], dirs, weighted, omega, kind, float(param))
+    return out
+
+
+def prefiltered(source: SourceTexels, dirs: np.ndarray, lobe: Lobe | LobeQuery) -> np.ndarray:
+    """Prefiltered radiance ``[..., 3]`` float64 at lobe axes ``dirs [..., 3]`` (see module)."""
+    dirs = np.asarray(dirs, dtype=np.float64)
+    sums = _sums(source, dirs, int(lobe.kind_code), float(lobe.parameter))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        value = sums[:, :3] / sums[:, 3:4]
+    return np.asarray(value.reshape(dirs.shape))
+
+
+def irradiance(source: SourceTexels, normals: np.ndarray) -> np.ndarray:
+    """Irradiance ``E(N)`` ``[..., 3]`` float64 (divide by pi for albedo-1 radiance)."""
+    normals = np.asarray(normals, dtype=np.float64)
+    sums = _sums(source, normals, KIND_COSINE, 1.0)
+    return np.asarray(sums[:, :3].reshape(normals.shape))
+
+
+def footprint_average(
+    lookup: Any, face: int, s: np.ndarray, t: np.ndarray, texel: float, samples: int = 12
+) -> np.ndarray:
+    """Solid-angle-weighted mean of ``lookup(dirs)`` over dual-paraboloid texels ``[..., 3]``.
+
+    ``(s, t)`` are texel centres on ``face``, ``texel`` the texel side in (s, t) units (2 / N);
+    ``samples x samples`` stratified sub-samples weighted by J (the definition of a face texel).
+    """
+    s = np.asarray(s, dtype=np.float64).reshape(-1)
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    sub = ((np.arange(samples) + 0.5) / samples - 0.5) * texel
+    ss = s[:, None, None] + sub[None, None, :]
+    tt = t[:, None, None] + sub[None, :, None]
+    ss, tt = np.broadcast_arrays(ss, tt)
+    weight = pb.solid_angle_density(ss, tt)
+    radiance = np.asarray(lookup.lookup(pb.face_to_dir(face, ss, tt)))
+    total = np.einsum("qab,qabc->qc", weight, radiance)
+    return np.asarray(total / weight.sum(axis=(1, 2))[:, None])
