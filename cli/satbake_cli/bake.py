@@ -96,16 +96,32 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
     chains = p.add_argument_group("roughness chains and irradiance (docs/chains.md)")
     chains.add_argument("--lobe", choices=CHAIN_LOBES, help="chain lobe (default ggx)")
     chains.add_argument("--levels", type=int, metavar="K", help="levels r_k = k/(K-1) (default 6)")
-    chains.add_argument("--roughness", type=_csv_floats, metavar="0,0.25,...",
-                        help="explicit roughness levels (overrides --levels)")
-    chains.add_argument("--chain-layouts", type=_csv, metavar="dual-paraboloid,cube",
-                        help="chain / irradiance layouts to write (both)")
-    chains.add_argument("--chain-method", choices=CHAIN_METHODS,
-                        help="auto (fitted SAT mixtures; default) or paper (one tent per texel)")
-    chains.add_argument("--diffuse-method", choices=DIFFUSE_METHODS,
-                        help="irradiance method (default brute)")
-    chains.add_argument("--light-threshold", type=float, metavar="X",
-                        help="texels above X times the mean luminance are exact lights (8)")
+    chains.add_argument(
+        "--roughness",
+        type=_csv_floats,
+        metavar="0,0.25,...",
+        help="explicit roughness levels (overrides --levels)",
+    )
+    chains.add_argument(
+        "--chain-layouts",
+        type=_csv,
+        metavar="dual-paraboloid,cube",
+        help="chain / irradiance layouts to write (both)",
+    )
+    chains.add_argument(
+        "--chain-method",
+        choices=CHAIN_METHODS,
+        help="auto (fitted SAT mixtures; default) or paper (one tent per texel)",
+    )
+    chains.add_argument(
+        "--diffuse-method", choices=DIFFUSE_METHODS, help="irradiance method (default brute)"
+    )
+    chains.add_argument(
+        "--light-threshold",
+        type=float,
+        metavar="X",
+        help="texels above X times the mean luminance are exact lights (8)",
+    )
     out = p.add_argument_group("outputs")
     out.add_argument("--outputs", type=_csv, metavar="faces,sat", help="what to write")
     out.add_argument("--exr-compression", choices=EXR_COMPRESSIONS, help="EXR compression (zip)")
