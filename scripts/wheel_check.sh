@@ -21,6 +21,10 @@ path = pathlib.Path(satbake.__file__).resolve()
 assert "site-packages" in str(path) and ".venv" not in str(path), f"satbake imported from {path}"
 print("wheel: satbake from", path.parent)
 PY
-"$work/venv/bin/satbake" bake "$OLDPWD/examples/probes/courtyard.exr" -o "$work/out" --face-size 64 --orders 1,2,3
-test -f "$work/out/courtyard/manifest.json"
-echo "wheel: bake from the installed wheel OK"
+probe="$OLDPWD/examples/probes/courtyard.exr"
+for backend in gl cl; do  # each backend compiles its kernels from the wheel's satbake/_src
+  "$work/venv/bin/satbake" bake "$probe" -o "$work/out-$backend" --face-size 64 --orders 1,2,3 \
+    --backend "$backend" --no-cache -q
+  grep -q "\"name\": \"$backend\"" "$work/out-$backend/courtyard/manifest.json"
+  echo "wheel: bake on the $backend backend from the installed wheel OK"
+done
