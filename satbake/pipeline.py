@@ -21,7 +21,7 @@ from satbake.manifest import CONVENTION, MANIFEST_NAME, MANIFEST_VERSION, file_e
 from satbake.paraboloid import FACE_NAMES, Faces, padding_for, to_dual_paraboloid
 from satbake.probe import Probe, load_probe
 from satbake.sat import SatTable, plan_encoding
-from satbake.settings import Settings
+from satbake.settings import OUTPUT_KINDS, Settings
 from satbake.writers import staged_directory, write_exr, write_json
 
 
@@ -206,8 +206,11 @@ def _bake(
             files += entries
             timings.update(stage_timings)
             timings["prefilter"] = time.perf_counter() - t0
+        engine = _engine_outputs(staging, config, faces, files, timings)
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
+        manifest["skipped"] += engine["skipped"]
+        manifest.update(engine["extra"])
         manifest["input"]["path"] = name
         explained = {entry["what"] for entry in skipped}  # a scene's reason beats the generic one
         manifest["skipped"] = skipped + [
@@ -224,6 +227,27 @@ def _bake(
             manifest["prefilter"] = prefilter
         write_json(staging / MANIFEST_NAME, manifest)
     return manifest
+
+
+def _engine_outputs(
+    folder: Path, config: Settings, faces: Faces, files: list[dict[str, Any]], timings: dict
+) -> dict[str, Any]:
+    """KTX2 / DDS cubes, BRDF LUT, previews (satbake.runtime) and the runtime shader
+    (satbake.shader) from what the bake wrote; appends their entries to ``files``."""
+    from satbake.runtime import write_engine_outputs
+
+    entries, stage_timings, skipped, extra = write_engine_outputs(folder, config, files)
+    files += entries
+    timings.update(stage_timings)
+    if "shader" in config.outputs:
+        from satbake.shader import write_bake_shaders
+
+        t0 = time.perf_counter()
+        layout = {"face_size": faces.size, "padding": faces.padding, "texels": faces.texels}
+        bake = {**layout, "settings": config.to_dict(), "files": files}
+        files += write_bake_shaders(folder, bake, config)
+        timings["shader"] = time.perf_counter() - t0
+    return {"skipped": skipped, "extra": extra}
 
 
 def _common_attributes(probe: Probe, faces: Faces) -> dict[str, Any]:
@@ -301,7 +325,7 @@ def _manifest(
 ) -> dict[str, Any]:
     skipped = [
         {"what": kind, "why": "not requested in outputs"}
-        for kind in ("faces", "sat", "chain", "irradiance", "sh")
+        for kind in OUTPUT_KINDS
         if kind not in settings.outputs
     ]
     return {

@@ -17,7 +17,12 @@ from typing import Any
 from satbake.errors import SettingsError
 from satbake.sat import ENCODINGS, ORDERS
 
-OUTPUT_KINDS = ("faces", "sat", "chain", "irradiance", "sh")
+OUTPUT_KINDS = ("faces", "sat", "chain", "irradiance", "sh", "shader", "brdf_lut", "preview")
+FORMATS = ("exr", "ktx2", "dds")  # containers of cube chains / irradiance (EXR always written)
+PIXEL_TYPES = ("half", "float")  # KTX2 / DDS texels (satbake.engine_formats)
+SHADER_LANGUAGES = ("glsl", "hlsl", "msl")  # satbake.shader (hlsl / msl need glslang + spirv-cross)
+BRDF_LUT_VARIANTS = ("gltf", "multiscatter")  # satbake.brdf_lut.VARIANTS
+PREVIEW_FORMATS = ("hdr", "exr")  # lat-long previews (satbake.previews)
 CHAIN_LOBES = ("ggx", "phong")  # satbake.lobes (docs/chains.md)
 CHAIN_LAYOUTS = ("dual-paraboloid", "cube")  # satbake.chain.LAYOUTS
 DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")  # satbake.diffuse.DIFFUSE_METHODS
@@ -68,6 +73,14 @@ class Settings:
     light_threshold: float = 8.0
     # Outputs
     outputs: tuple[str, ...] = OUTPUT_KINDS
+    # Engine outputs (satbake.runtime, satbake.shader; docs/outputs.md, docs/runtime-shader.md)
+    formats: tuple[str, ...] = FORMATS
+    pixel_type: str = "half"
+    shader_languages: tuple[str, ...] = ("glsl",)
+    brdf_lut: str = "gltf"
+    brdf_lut_size: int = 128
+    brdf_lut_samples: int = 4096
+    preview_format: str = "hdr"
     exr_compression: str = "zip"
     extra: Mapping[str, Any] = field(default_factory=dict)
 
@@ -87,6 +100,7 @@ class Settings:
         unknown = set(self.outputs) - set(OUTPUT_KINDS)
         if unknown:
             raise SettingsError(f"unknown outputs {sorted(unknown)}; expected {OUTPUT_KINDS}")
+        self._check_engine()
         if self.exr_compression not in EXR_COMPRESSIONS:
             raise SettingsError(
                 f"exr_compression must be one of {', '.join(EXR_COMPRESSIONS)}, "
@@ -121,6 +135,33 @@ class Settings:
         if not self.light_threshold > 0.0:
             raise SettingsError(f"light_threshold must be > 0, not {self.light_threshold}")
 
+    def _check_engine(self) -> None:
+        for name, values, allowed in (
+            ("formats", self.formats, FORMATS),
+            ("shader_languages", self.shader_languages, SHADER_LANGUAGES),
+        ):
+            unknown = set(values) - set(allowed)
+            if unknown:
+                raise SettingsError(f"unknown {name} {sorted(unknown)}; expected {allowed}")
+        # EXR is always written (satbake verify and the runtime shader read it)
+        object.__setattr__(
+            self, "formats", tuple(f for f in FORMATS if f in {"exr", *self.formats})
+        )
+        object.__setattr__(self, "shader_languages", tuple(dict.fromkeys(self.shader_languages)))
+        choices: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+            ("pixel_type", self.pixel_type, PIXEL_TYPES),
+            ("brdf_lut", self.brdf_lut, BRDF_LUT_VARIANTS),
+            ("preview_format", self.preview_format, PREVIEW_FORMATS),
+        )
+        for name, value, options in choices:
+            if value not in options:
+                raise SettingsError(f"{name} must be one of {', '.join(options)}, not {value!r}")
+        if not 1 <= self.brdf_lut_size <= 4096 or not 1 <= self.brdf_lut_samples <= 1 << 20:
+            raise SettingsError(
+                f"brdf_lut_size must be in [1, 4096] and brdf_lut_samples in [1, 2^20], not "
+                f"{self.brdf_lut_size} and {self.brdf_lut_samples}"
+            )
+
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> Settings:
         """Settings from a dict (API keywords, TOML tables); unknown keys are an error."""
@@ -129,7 +170,7 @@ class Settings:
         if unknown:
             raise SettingsError(f"unknown setting(s) {', '.join(unknown)}")
         converted = dict(values)
-        for key in ("orders", "outputs"):
+        for key in ("orders", "outputs", "formats", "shader_languages"):
             if key in converted and not isinstance(converted[key], tuple):
                 value = converted[key]
                 converted[key] = tuple(value.split(",") if isinstance(value, str) else value)

@@ -15,6 +15,11 @@ need_apt=()
 ldconfig -p | grep -q libEGL_mesa.so.0 || need_apt+=(libegl1 libegl-mesa0 libgl1-mesa-dri)
 [ -e /etc/OpenCL/vendors/pocl.icd ] || need_apt+=(pocl-opencl-icd ocl-icd-libopencl1)
 command -v npm >/dev/null || need_apt+=(nodejs npm)   # runs the independent KTX2/DDS readers
+# Shader validation (docs/runtime-shader.md): GLSL -> SPIR-V -> HLSL / MSL; GLVND's libOpenGL for
+# the render tests' cube-map mip uploads.
+command -v glslangValidator >/dev/null || need_apt+=(glslang-tools)
+command -v spirv-cross >/dev/null || need_apt+=(spirv-cross)
+ldconfig -p | grep -q libOpenGL.so.0 || need_apt+=(libopengl0)
 if [ ${#need_apt[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "setup: installing ${need_apt[*]}" >&2

@@ -2,7 +2,8 @@
 
 Subcommands: ``bake`` (probes -> output folders), ``watch`` (the watched-folder daemon),
 ``info`` (what a probe file holds),
-``doctor`` (versions and backends on this machine).  Errors a user can cause print one line
+``doctor`` (versions and backends on this machine),
+``shader`` (the runtime shader of a bake).  Errors a user can cause print one line
 ``satbake: error: <file>: <problem>`` on stderr and exit non-zero
 (see :mod:`satbake_cli.exitcodes`).
 """
@@ -19,7 +20,7 @@ from satbake_cli import exitcodes
 
 def build_parser() -> argparse.ArgumentParser:
     from satbake import __version__
-    from satbake_cli import bake, doctor, info, verify, watch
+    from satbake_cli import bake, doctor, info, shader, verify, watch
 
     parser = argparse.ArgumentParser(
         prog="satbake",
@@ -29,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"satbake {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (bake, watch, info, doctor, verify):
+    for module in (bake, watch, info, doctor, verify, shader):
         module.register(sub)
     return parser
 

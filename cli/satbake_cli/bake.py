@@ -58,10 +58,13 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
     from satbake.probe import PROJECTIONS
     from satbake.sat import ENCODINGS
     from satbake.settings import (
+        BRDF_LUT_VARIANTS,
         CHAIN_LOBES,
         CHAIN_METHODS,
         DIFFUSE_METHODS,
         EXR_COMPRESSIONS,
+        PIXEL_TYPES,
+        PREVIEW_FORMATS,
     )
 
     read = p.add_argument_group("reading the probe")
@@ -123,8 +126,39 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
         help="texels above X times the mean luminance are exact lights (8)",
     )
     out = p.add_argument_group("outputs")
-    out.add_argument("--outputs", type=_csv, metavar="faces,sat", help="what to write")
+    out.add_argument(
+        "--outputs",
+        type=_csv,
+        metavar="faces,sat,...",
+        help="what to write (default all: faces,sat,chain,irradiance,sh,shader,brdf_lut,preview)",
+    )
     out.add_argument("--exr-compression", choices=EXR_COMPRESSIONS, help="EXR compression (zip)")
+    engine = p.add_argument_group("engine outputs (docs/outputs.md, docs/runtime-shader.md)")
+    engine.add_argument(
+        "--format",
+        dest="formats",
+        type=_csv,
+        metavar="exr,ktx2,dds",
+        help="cube chain / irradiance containers (default all; EXR always)",
+    )
+    engine.add_argument("--pixel-type", choices=PIXEL_TYPES, help="KTX2 / DDS texels (half)")
+    engine.add_argument(
+        "--shader-languages",
+        type=_csv,
+        metavar="glsl,hlsl,msl",
+        help="runtime shader languages (glsl; hlsl/msl need glslang, spirv-cross)",
+    )
+    engine.add_argument("--brdf-lut", choices=BRDF_LUT_VARIANTS, help="BRDF LUT variant (gltf)")
+    engine.add_argument("--brdf-lut-size", type=int, metavar="N", help="LUT texels a side (128)")
+    engine.add_argument(
+        "--brdf-lut-samples",
+        type=int,
+        metavar="N",
+        help="samples per LUT texel (4096; computed once, then cached)",
+    )
+    engine.add_argument(
+        "--preview-format", choices=PREVIEW_FORMATS, help="lat-long previews: hdr (Radiance) or exr"
+    )
 
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:

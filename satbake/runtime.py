@@ -1,0 +1,1005 @@
+"""The runtime side of a bake: the reference shader's filters in float64, and the engine textures.
+
+``gl/runtime/satbake_ibl.glsl`` (emitted by :mod:`satbake.shader`) and this module implement the
+same definitions (``docs/runtime-shader.md``); the render tests compare them pixel by pixel.
+
+**SAT specular** ``satbake_specular(R, r)`` reads the bake's radiance SATs (``sat_order<n>.exr``):
+
+* roughness grid ``g_0 = 0 < g_1 < ...``: 0, then the fit grid of :data:`satbake.lobes.FIT_GRID`
+  (0.05, 0.10, ...) up to the largest roughness whose kernels fit the tables (:func:`runtime_spec`);
+  ``r`` is clamped to ``[0, g_max]`` and the two bracketing grid levels are blended linearly;
+* level ``g > 0`` is the bake's own lobe mixture ``satbake.lobes.mixture(Lobe(lobe, g))``: per
+  component (order n, pole width w, energy share a) the width and radial shift at the lookup's face
+  radius come from :func:`satbake.chain.component_geometry`, the texel width ``T = width N / 2`` is
+  blended between ``floor`` and ``ceil`` by :func:`satbake.chain.blend_widths` (the same functions
+  the bake filters its chains with) and clamped to the table's ``max_width``; the component is the
+  order-n SAT filter of integer width ``w`` centred at the continuous texel position ``x`` (shifted
+  radially): anchor ``a = x + n (w - 1) / 2`` per axis, linearly interpolated between the integer
+  anchors ``floor(a)`` and ``floor(a) + 1``.  At texel centres this is exactly
+  :meth:`satbake.sat.SatTable.sample` (an odd ``n (w - 1)`` gives the two averaged anchors).
+  Level ``g = 0`` is the order-n filter of width 1: bilinear interpolation of the faces;
+* components whose order the bake did not build are replaced by the nearest built order with the
+  same variance (``w' = w sqrt(n / n')``);
+* faces: front for ``y >= eps``, back for ``y <= -eps``, blended linearly in y in between
+  (``eps = 2 / N``, one rim texel): the lookup is continuous across the seam;
+* every table read is an integer texel; the decode is ``docs/encodings.md``'s
+  ``mu + step w^(-2n) signed(sum c S)``, which the shader evaluates as
+  ``2^step_log2 (R + m w^(2n)) / w^(2n)`` with the offset added in exact integer arithmetic.
+
+**Diffuse** ``satbake_diffuse(N)``: bilinear lookup (:func:`satbake.diffuse.bilinear`) of the
+dual-paraboloid irradiance faces ``irradiance_dp.exr`` (``E / pi``), with the same seam blend.
+
+**Chain** ``satbake_chain_specular(R, r)``: ``textureLod`` of the cube chain written as KTX2 / DDS
+by :func:`write_engine_outputs`, at ``lod`` = piecewise-linear in the chain's roughness list.
+
+Texture layout (what the shader binds; :func:`sat_layers`, :func:`irradiance_layers`): one 2-D
+array texture per SAT order, layer ``3 face + channel`` (face 0 front, channel R, G, B), texel
+``(i, j)`` = table entry ``[j, i]``; ``wrap`` tables as ``RG32UI`` (64 bits) or ``RGBA32UI``
+(128 bits) holding the limbs ``w0 ..`` little-endian, float tables as ``R32F``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from satbake import paraboloid as pb
+from satbake.sat import EncodingPlan, SatTable, _combine_wrap, _read, lattice_weights
+
+__all__ = [
+    "Evaluation",
+    "RuntimeSpec",
+    "SatRuntime",
+    "SpecComponent",
+    "SpecLevel",
+    "chain_lod",
+    "diffuse",
+    "irradiance_layers",
+    "load_tables",
+    "runtime_spec",
+    "sat_layers",
+    "write_engine_outputs",
+]
+
+U32 = 2.0**-24  # float32 unit roundoff: the shader's arithmetic
+SEAM_TEXELS = 1.0  # half-width of the seam blend band, in rim texels (eps = 2 SEAM_TEXELS / N)
+REACH_MARGIN = 1.0  # texels kept free between a kernel's footprint and the table's edge
+PREFERRED_ORDERS = (2, 3, 1)  # substitution preference when a component's order was not baked
+MAX_EXACT_POWER = 2.0**53  # w^(2n) must stay exact in float64 (the CPU decode) and in 64 bits
+
+# Float32 error model of the shader (docs/runtime-shader.md, "Tolerances").  ``magnitude`` is the
+# value itself for wrap tables (every term positive), the absolute combination for float tables.
+DECODE_ULPS = 64.0  # per value: int->float 7u, anchor blend 6u, 2^e / w^2n 6u, width blend 3u,
+#                     shares 6u, roughness blend 3u, face blend 3u = 34u, rounded up to 64u
+POSITION_ULPS = 16.0  # texel position error <= 16 u M (s = x / (1 + |y|): 6u; x N/2 + P: 2u M)
+WIDTH_ULPS = 16.0  # width-blend fraction error <= 16 u (T + 1) (rational geometry, no trig)
+LEVEL_ULPS = 8.0  # roughness-blend fraction error <= 8 u (1 + 1 / (g_k+1 - g_k))
+FACE_ULPS = 4.0  # seam-blend fraction error <= 4 u / (2 eps) + 2 u
+
+
+@dataclass(frozen=True)
+class SpecComponent:
+    """One SAT read of a level: ``order``, pole ``width`` and ``sigma`` (s-units), energy share.
+
+    ``width == 0`` is the identity (order-n filter of width 1: bilinear interpolation).
+    """
+
+    order: int
+    width: float
+    sigma: float
+    share: float
+
+
+@dataclass(frozen=True)
+class SpecLevel:
+    """One roughness of the SAT specular grid and its components."""
+
+    roughness: float
+    components: tuple[SpecComponent, ...]
+
+
+@dataclass(frozen=True)
+class TableInfo:
+    """What the shader needs about the tables of one order (both faces)."""
+
+    order: int
+    encoding: str
+    path: str
+    bits: int
+    limbs: int
+    max_width: int
+    step_log2: tuple[tuple[int, ...], ...]  # [face][channel]
+    offset_q: tuple[tuple[int, ...], ...]  # [face][channel], the integer offsets m
+    offset: tuple[tuple[float, ...], ...]  # [face][channel], mu (float tables)
+    step: tuple[tuple[float, ...], ...]  # [face][channel]
+
+
+@dataclass(frozen=True)
+class RuntimeSpec:
+    """Every parameter of the runtime filters of one bake (the shader's ``#define`` s)."""
+
+    face_size: int
+    padding: int
+    texels: int
+    lobe: str
+    encoding: str
+    tables: dict[int, TableInfo]
+    levels: tuple[SpecLevel, ...]
+    substituted: tuple[str, ...]  # notes on order substitutions
+    irradiance: dict[str, Any] | None  # path, size, padding of irradiance_dp.exr
+    chain: dict[str, Any] | None  # path, format, size, roughness list, mip count of the cube chain
+
+    @property
+    def seam_band(self) -> float:
+        """``eps``: the faces are blended for ``|y| < eps`` (one rim texel, 2 / N)."""
+        return 2.0 * SEAM_TEXELS / self.face_size
+
+    @property
+    def max_roughness(self) -> float:
+        return self.levels[-1].roughness if self.levels else 0.0
+
+    @property
+    def roughness(self) -> tuple[float, ...]:
+        return tuple(level.roughness for level in self.levels)
+
+
+# --------------------------------------------------------------------------------------------
+# The spec: grid levels that fit the tables.
+
+
+def _table_info(entries: list[dict[str, Any]]) -> TableInfo:
+    by_face = {e["face"]: e for e in entries}
+    faces = [by_face[name] for name in pb.FACE_NAMES]
+    first = faces[0]
+    wrap = first["encoding"] == "wrap"
+    return TableInfo(
+        order=int(first["order"]),
+        encoding=str(first["encoding"]),
+        path=str(first["path"]),
+        bits=int(first.get("bits", 32)),
+        limbs=int(first.get("limbs", 0)),
+        max_width=_exact_width(int(first["order"]), min(int(e["max_width"]) for e in faces)),
+        step_log2=tuple(
+            tuple(int(v) for v in e["step_log2"]) if wrap else (0, 0, 0) for e in faces
+        ),
+        offset_q=tuple(tuple(int(v) for v in e["offset_q"]) if wrap else (0, 0, 0) for e in faces),
+        offset=tuple(tuple(float(v) for v in e["offset"]) for e in faces),
+        step=tuple(tuple(float(v) for v in e["step"]) if wrap else (0.0,) * 3 for e in faces),
+    )
+
+
+def _exact_width(order: int, max_width: int) -> int:
+    """The widest kernel whose ``w^(2n)`` is exact in float64 (and so in the shader's 64 bits)."""
+    width = max_width
+    while width > 2 and width ** (2 * order) >= MAX_EXACT_POWER:
+        width -= 1
+    return width
+
+
+def _substitute(order: int, available: tuple[int, ...]) -> int:
+    if order in available:
+        return order
+    for candidate in PREFERRED_ORDERS:
+        if candidate in available:
+            return candidate
+    raise ValueError("no SAT tables")
+
+
+def texel_width(comp: SpecComponent, r0: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(texel width T, radial shift in texels) of a component at face radius ``r0``.
+
+    :func:`satbake.chain.component_geometry` scaled by ``N / 2``: the bake's own mapping.
+    """
+    from satbake.chain import component_geometry
+
+    r0 = np.asarray(r0, dtype=np.float64)
+    if comp.width == 0.0:
+        return np.zeros_like(r0), np.zeros_like(r0)
+    width, shift = component_geometry(comp.sigma, comp.width, r0)
+    return width * size / 2.0, shift * size / 2.0
+
+
+def width_blend(order: int, texels: np.ndarray, max_width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(w0, fraction) of :func:`satbake.chain.blend_widths`, clamped so ``w0 + 1 <= max_width``
+    (beyond it the result is ``F(max_width)``: continuous in T)."""
+    from satbake.chain import blend_widths
+
+    w0, frac = blend_widths(order, np.asarray(texels, dtype=np.float64))
+    over = w0 >= max_width
+    return np.where(over, max_width - 1, w0), np.where(over, 1.0, frac)
+
+
+def _level_fits(
+    level: SpecLevel, spec_size: int, padding: int, tables: dict[int, TableInfo]
+) -> bool:
+    """Every component's ceil width <= max_width and its footprint inside the padded face, for
+    every lookup radius up to the seam band's edge ``r = sqrt((1 + eps) / (1 - eps))``."""
+    eps = 2.0 * SEAM_TEXELS / spec_size
+    r0 = np.linspace(0.0, math.sqrt((1.0 + eps) / (1.0 - eps)), 513)
+    for comp in level.components:
+        info = tables[comp.order]
+        texels, shift = texel_width(comp, r0, spec_size)
+        w0, frac = width_blend(comp.order, texels, info.max_width)
+        widest = np.where(frac > 0.0, w0 + 1, w0)
+        if np.any(widest > info.max_width):
+            return False
+        if comp.width > 0.0 and np.any(texels >= info.max_width):
+            return False  # the clamp is a safety net, never part of a level's definition
+        # footprint of anchors floor(x + h/2) + {0, 1}: [x - h/2 - 1, x + h/2 + 1] per axis
+        centre = r0 * spec_size / 2.0 + shift  # from the face centre, texels
+        reach = centre + comp.order * (widest - 1) / 2.0 + 1.0 + REACH_MARGIN
+        if np.any(reach > padding + spec_size / 2.0 - 0.5):
+            return False
+    return True
+
+
+def _grid_level(lobe: str, roughness: float, available: tuple[int, ...]) -> tuple[SpecLevel, bool]:
+    from satbake.lobes import Lobe, mixture
+
+    mix = mixture(Lobe(lobe, roughness))
+    shares = mix.energy_shares()
+    comps = []
+    changed = False
+    for comp, share in zip(mix.components, shares, strict=True):
+        order = _substitute(comp.order, available)
+        changed |= order != comp.order
+        width = comp.width * math.sqrt(comp.order / order)
+        comps.append(SpecComponent(order, width, comp.sigma(), float(share)))
+    return SpecLevel(roughness, tuple(comps)), changed
+
+
+def runtime_spec(manifest: dict[str, Any]) -> RuntimeSpec:
+    """The runtime filters' parameters for a bake's manifest (what :mod:`satbake.shader` emits)."""
+    from satbake.lobes import FIT_GRID
+
+    size, padding = int(manifest["face_size"]), int(manifest["padding"])
+    lobe = str(manifest.get("settings", {}).get("lobe", "ggx"))
+    sat: dict[int, list[dict[str, Any]]] = {}
+    for entry in manifest["files"]:
+        if entry["role"] == "sat":
+            sat.setdefault(int(entry["order"]), []).append(entry)
+    tables = {order: _table_info(entries) for order, entries in sorted(sat.items())}
+    encodings = {t.encoding for t in tables.values()}
+    encoding = encodings.pop() if len(encodings) == 1 else ("none" if not encodings else "mixed")
+    levels: list[SpecLevel] = []
+    notes: list[str] = []
+    if tables and encoding != "mixed":
+        available = tuple(tables)
+        lowest = min(available)
+        levels.append(SpecLevel(0.0, (SpecComponent(lowest, 0.0, 0.0, 1.0),)))
+        for g in FIT_GRID:
+            level, changed = _grid_level(lobe, g, available)
+            if not _level_fits(level, size, padding, tables):
+                break
+            if changed:
+                notes.append(f"r={g}: orders {sorted({c.order for c in level.components})}")
+            levels.append(level)
+    return RuntimeSpec(
+        face_size=size,
+        padding=padding,
+        texels=int(manifest["texels"]),
+        lobe=lobe,
+        encoding=encoding,
+        tables=tables,
+        levels=tuple(levels),
+        substituted=tuple(notes),
+        irradiance=_irradiance_info(manifest),
+        chain=_chain_info(manifest),
+    )
+
+
+def _irradiance_info(manifest: dict[str, Any]) -> dict[str, Any] | None:
+    for entry in manifest["files"]:
+        if entry["role"] == "irradiance" and entry.get("layout") == "dual-paraboloid":
+            return {
+                "path": entry["path"],
+                "size": int(entry["size"]),
+                "padding": int(entry["padding"]),
+            }
+    return None
+
+
+def _chain_info(manifest: dict[str, Any]) -> dict[str, Any] | None:
+    cubes = [e for e in manifest["files"] if e["role"] == "cubemap" and e.get("content") == "chain"]
+    if not cubes:
+        return None
+    first = sorted(cubes, key=lambda e: e["format"] != "ktx2")[0]
+    roughness = [m["roughness"] for m in first["mips"] if m.get("level") is not None]
+    return {
+        "paths": {e["format"]: e["path"] for e in cubes},
+        "size": int(first["shape"][1]),
+        "mips": len(first["mips"]),
+        "roughness": [float(r) for r in roughness],
+        "lobe": first.get("lobe", "ggx"),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Tables and texture layouts.
+
+
+def load_tables(folder: str | Path, manifest: dict[str, Any]) -> dict[tuple[int, int], SatTable]:
+    """The bake's SATs as :class:`SatTable` ``{(order, face): table}``, read from its EXRs."""
+    from satbake.writers import read_exr_parts
+
+    folder = Path(folder)
+    out: dict[tuple[int, int], SatTable] = {}
+    cache: dict[str, Any] = {}
+    for entry in manifest["files"]:
+        if entry["role"] != "sat":
+            continue
+        path = entry["path"]
+        if path not in cache:
+            cache[path] = read_exr_parts(folder / path)
+        data = np.ascontiguousarray(cache[path][entry["part"]][0])
+        wrap = entry["encoding"] == "wrap"
+        plan = EncodingPlan(
+            encoding="wrap" if wrap else "paper",
+            order=int(entry["order"]),
+            offset=np.asarray(entry["offset"], dtype=np.float64),
+            step=np.asarray(entry["step"], dtype=np.float64) if wrap else None,
+            offset_q=np.asarray(entry["offset_q"], dtype=np.int64) if wrap else None,
+            bits=int(entry.get("bits", 0)),
+            max_width=int(entry["max_width"]),
+        )
+        if not wrap:
+            data = data.astype(np.float32)
+        out[int(entry["order"]), pb.FACE_NAMES.index(entry["face"])] = SatTable(data, plan)
+    return out
+
+
+def sat_layers(front: np.ndarray, back: np.ndarray) -> np.ndarray:
+    """The 2-D array texture of one order: layer ``3 face + channel``.
+
+    ``wrap``: uint32 ``[6, M, M, limbs]`` (``RG32UI`` / ``RGBA32UI``, limb w0 in R); float:
+    float32 ``[6, M, M]`` (``R32F``).  Row 0 first: upload as is, read with ``texelFetch``.
+    """
+    layers = [np.asarray(face)[:, :, c] for face in (front, back) for c in range(3)]
+    stacked = np.stack(layers)
+    if stacked.dtype == np.uint32:
+        return np.ascontiguousarray(stacked)
+    return np.ascontiguousarray(stacked, dtype=np.float32)
+
+
+def irradiance_layers(faces: np.ndarray) -> np.ndarray:
+    """``irradiance_dp.exr`` as the 2-D array texture ``[2, M, M, 4]`` float32 (``RGBA32F``,
+    alpha 1; layer = face)."""
+    data = np.ones((*np.shape(faces)[:3], 4), dtype=np.float32)
+    data[..., :3] = faces
+    return data
+
+
+# --------------------------------------------------------------------------------------------
+# CPU evaluation (float64) with the float32 error bound of the shader.
+
+
+@dataclass
+class Evaluation:
+    """Values ``[K, 3]`` (float64) and the per-texel bound ``[K, 3]`` on a float32 evaluation of
+    the same definition (docs/runtime-shader.md, "Tolerances")."""
+
+    value: np.ndarray
+    bound: np.ndarray
+
+
+def _face_st(face: int, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    den = 1.0 + (d[:, 1] if face == pb.FRONT else -d[:, 1])
+    return d[:, 0] / den, d[:, 2] / den
+
+
+def _front_weight(y: np.ndarray, eps: float) -> np.ndarray:
+    return np.clip((y + eps) / (2.0 * eps), 0.0, 1.0)
+
+
+def _normalise(dirs: np.ndarray) -> np.ndarray:
+    d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+class SatRuntime:
+    """The SAT specular filter of :func:`runtime_spec` over a bake's tables, in float64."""
+
+    def __init__(self, spec: RuntimeSpec, tables: dict[tuple[int, int], SatTable]) -> None:
+        self.spec = spec
+        self.tables = tables
+
+    @classmethod
+    def from_bake(cls, folder: str | Path) -> SatRuntime:
+        from satbake.manifest import read_manifest
+
+        manifest = read_manifest(folder)
+        return cls(runtime_spec(manifest), load_tables(folder, manifest))
+
+    # anchor reads -------------------------------------------------------------------------
+
+    def _anchor(
+        self, table: SatTable, rows: np.ndarray, cols: np.ndarray, width: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(decoded uncentred filter, magnitude) ``[K, 3]`` at anchors with per-texel widths."""
+        n = table.order
+        c = lattice_weights(n)
+        w = width.astype(np.int64)
+        reads = [
+            (int(c[k] * c[l]), _read(table.data, rows - l * w, cols - k * w))
+            for l in range(n + 1)
+            for k in range(n + 1)
+        ]
+        power = w.astype(np.float64) ** (2 * n)
+        if table.encoding == "wrap":
+            assert table.plan.step is not None
+            comb = _combine_wrap(reads, table.plan.limbs)
+            value = comb * table.plan.step / power[:, None] + table.plan.offset
+            return value, np.abs(value)
+        acc = np.zeros((rows.size, 3))
+        mag = np.zeros((rows.size, 3))
+        for coef, val in reads:
+            acc += coef * val.astype(np.float64)
+            mag += abs(coef) * np.abs(val.astype(np.float64))
+        return acc / power[:, None] + table.plan.offset, mag / power[:, None] + np.abs(
+            table.plan.offset
+        )
+
+    def _filter(
+        self, table: SatTable, x: np.ndarray, y: np.ndarray, width: np.ndarray, delta_x: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Order-n filter of integer ``width`` at continuous texel positions (x = column):
+        (value, magnitude, position-error bound), each ``[K, 3]``."""
+        h = table.order * (width - 1) / 2.0
+        ax, ay = x + h, y + h
+        x0, y0 = np.floor(ax), np.floor(ay)
+        gx, gy = (ax - x0)[:, None], (ay - y0)[:, None]
+        x0i, y0i = x0.astype(np.int64), y0.astype(np.int64)
+        d = {}
+        for dy in (0, 1):
+            for dx in (0, 1):
+                d[dy, dx] = self._anchor(table, y0i + dy, x0i + dx, width)
+        wy = {0: 1.0 - gy, 1: gy}
+        wx = {0: 1.0 - gx, 1: gx}
+        value = sum(wy[dy] * wx[dx] * d[dy, dx][0] for dy in (0, 1) for dx in (0, 1))
+        mag = sum(wy[dy] * wx[dx] * d[dy, dx][1] for dy in (0, 1) for dx in (0, 1))
+        slope_x = sum(wy[dy] * np.abs(d[dy, 1][0] - d[dy, 0][0]) for dy in (0, 1))
+        slope_y = sum(wx[dx] * np.abs(d[1, dx][0] - d[0, dx][0]) for dx in (0, 1))
+        return np.asarray(value), np.asarray(mag), delta_x * (slope_x + slope_y)
+
+    def _level(
+        self, level: SpecLevel, face: int, s: np.ndarray, t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(value, magnitude, geometry bound) ``[K, 3]`` of one grid level on one face."""
+        spec = self.spec
+        n, p = spec.face_size, spec.padding
+        r0 = np.hypot(s, t)
+        safe = np.maximum(r0, 1e-300)
+        ux, uy = np.where(r0 > 0.0, s / safe, 0.0), np.where(r0 > 0.0, t / safe, 0.0)
+        x = (s + 1.0) * (n / 2.0) + (p - 0.5)
+        y = (t + 1.0) * (n / 2.0) + (p - 0.5)
+        delta_x = POSITION_ULPS * U32 * spec.texels
+        value = np.zeros((s.size, 3))
+        mag = np.zeros_like(value)
+        geo = np.zeros_like(value)
+        for comp in level.components:
+            table = self.tables[comp.order, face]
+            info = spec.tables[comp.order]
+            texels, shift = texel_width(comp, r0, n)
+            w0, frac = width_blend(comp.order, texels, info.max_width)
+            xc, yc = x + shift * ux, y + shift * uy
+            v0, m0, g0 = self._filter(table, xc, yc, w0, delta_x)
+            f = frac[:, None]
+            v, m, g = (1.0 - f) * v0, (1.0 - f) * m0, (1.0 - f) * g0
+            upper = frac > 0.0
+            if np.any(upper):
+                v1, m1, g1 = self._filter(table, xc[upper], yc[upper], w0[upper] + 1, delta_x)
+                fu = f[upper]
+                v[upper] += fu * v1
+                m[upper] += fu * m1
+                g[upper] += fu * g1
+                delta_f = WIDTH_ULPS * U32 * (texels[upper] + 1.0)
+                g[upper] += delta_f[:, None] * np.abs(v1 - v0[upper])
+            value += comp.share * v
+            mag += comp.share * m
+            geo += comp.share * g
+        return value, mag, geo
+
+    def specular(self, dirs: np.ndarray, roughness: np.ndarray | float) -> Evaluation:
+        """``satbake_specular(R, r)`` at directions ``[..., 3]`` (any length) and roughness."""
+        spec = self.spec
+        if not spec.levels:
+            raise ValueError("this bake has no SAT tables for the runtime filter")
+        d = _normalise(dirs)
+        count = d.shape[0]
+        r = np.clip(np.broadcast_to(np.asarray(roughness, dtype=np.float64), (count,)), 0.0, None)
+        grid = np.asarray(spec.roughness)
+        r = np.minimum(r, grid[-1])
+        if grid.size > 1:
+            k = np.clip(np.searchsorted(grid, r, side="right") - 1, 0, grid.size - 2)
+            span = grid[k + 1] - grid[k]
+            t = np.clip((r - grid[k]) / span, 0.0, 1.0)
+            delta_t = LEVEL_ULPS * U32 * (1.0 + 1.0 / span)
+        else:
+            k, t = np.zeros(count, dtype=np.int64), np.zeros(count)
+            delta_t = np.zeros(count)
+        eps = spec.seam_band
+        wf = _front_weight(d[:, 1], eps)
+        value = np.zeros((count, 3))
+        bound = np.zeros((count, 3))
+        per_face = []
+        for face, weight in ((pb.FRONT, wf), (pb.BACK, 1.0 - wf)):
+            lo = np.zeros((count, 3))
+            hi = np.zeros((count, 3))
+            mag = np.zeros((count, 3))
+            geo = np.zeros((count, 3))
+            for index, level in enumerate(spec.levels):
+                w_lo = np.where(k == index, 1.0 - t, 0.0)
+                w_hi = np.where(k + 1 == index, t, 0.0)
+                sel = (weight > 0.0) & ((w_lo > 0.0) | (w_hi > 0.0))
+                if not np.any(sel):
+                    continue
+                s, tt = _face_st(face, d[sel])
+                v, m, g = self._level(level, face, s, tt)
+                lo[sel] += np.where((k[sel] == index)[:, None], v, 0.0)
+                hi[sel] += np.where((k[sel] + 1 == index)[:, None], v, 0.0)
+                wl = (w_lo[sel] + w_hi[sel])[:, None]
+                mag[sel] += wl * m
+                geo[sel] += wl * g
+            face_value = (1.0 - t)[:, None] * lo + t[:, None] * hi
+            value += weight[:, None] * face_value
+            level_term = (delta_t * (t > 0.0))[:, None] * np.abs(hi - lo)
+            bound += weight[:, None] * (DECODE_ULPS * U32 * mag + geo + level_term)
+            per_face.append(face_value)
+        both = (wf > 0.0) & (wf < 1.0)
+        delta_w = FACE_ULPS * U32 / (2.0 * eps) + 2.0 * U32
+        bound += np.where(both[:, None], delta_w * np.abs(per_face[0] - per_face[1]), 0.0)
+        bound += 0.5 * self._max_step()
+        return Evaluation(value, bound)
+
+    def _max_step(self) -> np.ndarray:
+        """Per channel, the largest wrap quantisation step (0 for float tables)."""
+        steps = [np.asarray(t.plan.step) for t in self.tables.values() if t.plan.step is not None]
+        return np.max(steps, axis=0) if steps else np.zeros(3)
+
+    def at_texels(
+        self, order: int, face: int, rows: np.ndarray, cols: np.ndarray, width: int
+    ) -> np.ndarray:
+        """The anchor-interpolated filter at integer texel centres: equals ``SatTable.sample``."""
+        table = self.tables[order, face]
+        w = np.full(np.size(rows), width, dtype=np.int64)
+        value, _, _ = self._filter(
+            table,
+            np.asarray(cols, np.float64).ravel(),
+            np.asarray(rows, np.float64).ravel(),
+            w,
+            0.0,
+        )
+        return value
+
+
+def diffuse(faces: np.ndarray, size: int, padding: int, dirs: np.ndarray) -> Evaluation:
+    """``satbake_diffuse(N)``: bilinear reads of the irradiance faces ``[2, M, M, 3]`` (E / pi)
+    by :func:`satbake.diffuse.bilinear` on each face, blended across the seam (eps = 2 / N)."""
+    from satbake.diffuse import bilinear
+
+    d = _normalise(dirs)
+    eps = 2.0 * SEAM_TEXELS / size
+    wf = _front_weight(d[:, 1], eps)
+    m = size + 2 * padding
+    value = np.zeros((d.shape[0], 3))
+    bound = np.zeros_like(value)
+    values = []
+    delta_x = POSITION_ULPS * U32 * m
+    for face, weight in ((pb.FRONT, wf), (pb.BACK, 1.0 - wf)):
+        s, t = _face_st(face, d)
+        v = bilinear(np.asarray(faces[face], dtype=np.float64), s, t, padding)
+        # slopes of the bilinear interpolant: |neighbour differences| bound the position error
+        img = np.asarray(faces[face], dtype=np.float64)
+        x = np.clip((s + 1.0) * 0.5 * size - 0.5 + padding, 0.0, m - 1.0)
+        y = np.clip((t + 1.0) * 0.5 * size - 0.5 + padding, 0.0, m - 1.0)
+        x0 = np.minimum(np.floor(x).astype(np.int64), m - 2)
+        y0 = np.minimum(np.floor(y).astype(np.int64), m - 2)
+        a, b = img[y0, x0], img[y0, x0 + 1]
+        c, e = img[y0 + 1, x0], img[y0 + 1, x0 + 1]
+        slope = np.abs(b - a) + np.abs(e - c) + np.abs(c - a) + np.abs(e - b)
+        value += weight[:, None] * v
+        bound += weight[:, None] * (8.0 * U32 * np.abs(v) + delta_x * slope)
+        values.append(v)
+    both = (wf > 0.0) & (wf < 1.0)
+    delta_w = FACE_ULPS * U32 / (2.0 * eps) + 2.0 * U32
+    bound += np.where(both[:, None], delta_w * np.abs(values[0] - values[1]), 0.0)
+    return Evaluation(value, bound)
+
+
+def chain_lod(roughness: np.ndarray | float, levels: list[float] | tuple[float, ...]) -> np.ndarray:
+    """The cube chain's mip level for roughness: piecewise linear through ``(r_k, k)``, clamped."""
+    grid = np.asarray(levels, dtype=np.float64)
+    return np.asarray(np.interp(roughness, grid, np.arange(grid.size, dtype=np.float64)))
+
+
+# --------------------------------------------------------------------------------------------
+# Engine outputs written by the bake: KTX2 / DDS cube chains, the BRDF LUT, previews.
+
+
+def _cube_block_average(faces: np.ndarray, factor: int) -> np.ndarray:
+    """Solid-angle-weighted ``factor x factor`` block means of GL cube faces ``[6, S, S, 3]``."""
+    from satbake import projections as proj
+
+    size = faces.shape[1]
+    out_size = size // factor
+    omega = proj.cube_texel_solid_angles(size)
+    w = omega.reshape(out_size, factor, out_size, factor)
+    data = np.asarray(faces, np.float64).reshape(6, out_size, factor, out_size, factor, 3)
+    total = np.einsum("aibj,faibjc->fabc", w, data)
+    return np.asarray(total / w.sum(axis=(1, 3))[None, :, :, None], dtype=np.float32)
+
+
+def _read_faces(folder: Path, entries: list[dict[str, Any]], names: tuple[str, ...]) -> np.ndarray:
+    from satbake.writers import read_exr_parts
+
+    parts = read_exr_parts(folder / entries[0]["path"])
+    by_face = {e["face"]: parts[e["part"]][0] for e in entries}
+    return np.stack([np.asarray(by_face[name], dtype=np.float32) for name in names])
+
+
+def _cube_level(
+    folder: Path, cube_entries: list[dict[str, Any]], dp_entries: list[dict[str, Any]], size: int
+) -> tuple[np.ndarray, str]:
+    """One level at mip size ``size``, and how it was made (its source and resampling)."""
+    from satbake import cube
+    from satbake.cube import CUBE_FACE_NAMES
+    from satbake.previews import cube_lookup
+
+    if cube_entries:
+        faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES)
+        have = faces.shape[1]
+        if have == size:
+            return faces, f"{cube_entries[0]['path']} as written"
+        if have > size and have % size == 0:
+            return (
+                _cube_block_average(faces, have // size),
+                f"{cube_entries[0]['path']} averaged {have // size}x{have // size}"
+                " (solid-angle weighted)",
+            )
+    if dp_entries:
+        dp = _read_faces(folder, dp_entries, pb.FACE_NAMES)
+        padding = int(dp_entries[0]["padding"])
+        return (
+            cube.from_dual_paraboloid(dp, padding, size, 1),
+            f"{dp_entries[0]['path']} resampled bilinearly at the texel centres",
+        )
+    faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES)
+    dirs = cube.texel_directions(size)
+    values = cube_lookup(faces)(dirs.reshape(-1, 3)).reshape(6, size, size, 3)
+    return values.astype(np.float32), f"{cube_entries[0]['path']} resampled bilinearly"
+
+
+def _group(files: list[dict[str, Any]], role: str) -> dict[tuple[int, str], list[dict[str, Any]]]:
+    out: dict[tuple[int, str], list[dict[str, Any]]] = {}
+    for entry in files:
+        if entry["role"] == role and entry.get("format", "exr") == "exr":
+            out.setdefault((int(entry.get("level", 0)), entry["layout"]), []).append(entry)
+    return out
+
+
+def _mip_chain(levels: list[np.ndarray]) -> list[np.ndarray]:
+    """Append box-averaged mips of the last level down to 1 x 1 (a complete mip chain)."""
+    chain = list(levels)
+    while chain[-1].shape[1] > 1:
+        chain.append(_cube_block_average(chain[-1], 2))
+    return chain
+
+
+def _write_cubes(
+    folder: Path,
+    stem: str,
+    chain: list[np.ndarray],
+    settings: Any,
+    fields: dict[str, Any],
+) -> list[dict[str, Any]]:
+    from satbake.engine_formats import write_cubemap
+    from satbake.manifest import file_entry
+
+    entries = []
+    for fmt in ("ktx2", "dds"):
+        if fmt not in settings.formats:
+            continue
+        name = f"{stem}.{fmt}"
+        write_cubemap(folder / name, chain, fmt, settings.pixel_type)
+        size = int(chain[0].shape[1])
+        entries.append(
+            file_entry(
+                "cubemap",
+                name,
+                format=fmt,
+                pixel_type=settings.pixel_type,
+                texel_format=_TEXEL_FORMATS[fmt, settings.pixel_type],
+                shape=[6, size, size, 4],
+                layout="cube",
+                convention="GL cube-map addressing (OpenGL 4.6 table 8.19), +X -X +Y -Y +Z -Z",
+                **fields,
+            )
+        )
+    return entries
+
+
+_TEXEL_FORMATS = {
+    ("ktx2", "half"): "VK_FORMAT_R16G16B16A16_SFLOAT",
+    ("ktx2", "float"): "VK_FORMAT_R32G32B32A32_SFLOAT",
+    ("dds", "half"): "DXGI_FORMAT_R16G16B16A16_FLOAT",
+    ("dds", "float"): "DXGI_FORMAT_R32G32B32A32_FLOAT",
+}
+
+
+def _cube_outputs(
+    folder: Path, settings: Any, files: list[dict[str, Any]], skipped: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    entries: list[dict[str, Any]] = []
+    chain = _group(files, "chain")
+    if chain:
+        indices = sorted({k for k, _ in chain})
+        first = chain.get((indices[0], "cube")) or chain[indices[0], "dual-paraboloid"]
+        from satbake.cube import cube_size
+
+        base = (
+            int(first[0]["size"])
+            if first[0]["layout"] == "cube"
+            else cube_size(int(first[0]["size"]))
+        )
+        if len(indices) > base.bit_length():
+            skipped.append(
+                {
+                    "what": "cubemap chain (ktx2/dds)",
+                    "why": f"{len(indices)} roughness levels need more mips than a {base}-texel "
+                    f"cube has ({base.bit_length()})",
+                }
+            )
+        else:
+            levels, mips = [], []
+            for k in indices:
+                size = max(1, base >> k)
+                data, source = _cube_level(
+                    folder, chain.get((k, "cube"), []), chain.get((k, "dual-paraboloid"), []), size
+                )
+                entry = (chain.get((k, "cube")) or chain[k, "dual-paraboloid"])[0]
+                levels.append(data)
+                mips.append(
+                    {
+                        "mip": k,
+                        "size": size,
+                        "level": k,
+                        "roughness": entry["roughness"],
+                        "source": source,
+                    }
+                )
+            full = _mip_chain(levels)
+            last = mips[-1]
+            for k in range(len(levels), len(full)):
+                mips.append(
+                    {
+                        "mip": k,
+                        "size": int(full[k].shape[1]),
+                        "level": None,
+                        "roughness": last["roughness"],
+                        "source": f"mip {k - 1} averaged 2x2 (completes the chain)",
+                    }
+                )
+            lobe = first[0]["lobe"]
+            entries += _write_cubes(
+                folder,
+                f"chain_{lobe}_cube",
+                full,
+                settings,
+                {
+                    "content": "chain",
+                    "lobe": lobe,
+                    "mips": mips,
+                    "lod": "mip k < levels holds roughness r_k; lod is piecewise linear in r",
+                },
+            )
+    irradiance = _group(files, "irradiance")
+    if irradiance:
+        cube_entries = irradiance.get((0, "cube"), [])
+        dp_entries = irradiance.get((0, "dual-paraboloid"), [])
+        from satbake.cube import cube_size
+
+        size = (
+            int(cube_entries[0]["size"]) if cube_entries else cube_size(int(dp_entries[0]["size"]))
+        )
+        data, source = _cube_level(folder, cube_entries, dp_entries, size)
+        full = _mip_chain([data])
+        mips = [{"mip": 0, "size": size, "source": source}] + [
+            {"mip": k, "size": int(full[k].shape[1]), "source": f"mip {k - 1} averaged 2x2"}
+            for k in range(1, len(full))
+        ]
+        entries += _write_cubes(
+            folder,
+            "irradiance_cube",
+            full,
+            settings,
+            {"content": "irradiance", "units": "E/pi (albedo-1 radiance)", "mips": mips},
+        )
+    return entries
+
+
+def lut_cache_dir() -> Path:
+    """Where computed BRDF LUTs are kept: ``$SATBAKE_LUT_CACHE``, else the user cache folder."""
+    env = os.environ.get("SATBAKE_LUT_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "satbake" / "brdf_lut"
+
+
+def cached_brdf_lut(size: int, samples: int, variant: str) -> tuple[np.ndarray, bool]:
+    """:func:`satbake.brdf_lut.brdf_lut` ``[size, size, 2]``, computed once per parameter set and
+    kept in :func:`lut_cache_dir` (the LUT depends on nothing else).  Returns (lut, from cache)."""
+    from satbake import __version__
+    from satbake.brdf_lut import brdf_lut
+
+    folder = lut_cache_dir()
+    path = folder / f"{variant}_{size}x{size}_{samples}_v{__version__}.npy"
+    try:
+        lut = np.load(path)
+        if lut.shape == (size, size, 2):
+            return lut, True
+    except (OSError, ValueError):
+        pass
+    lut = brdf_lut(size, size, samples, variant)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as handle:
+            np.save(handle, lut)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # an unwritable cache only costs the next bake the computation
+    return lut, False
+
+
+def _brdf_outputs(folder: Path, settings: Any) -> tuple[list[dict[str, Any]], bool]:
+    from satbake.brdf_lut import write_brdf_lut
+    from satbake.manifest import file_entry
+
+    size, samples, variant = settings.brdf_lut_size, settings.brdf_lut_samples, settings.brdf_lut
+    lut, cached = cached_brdf_lut(size, samples, variant)
+    fields = {
+        "variant": variant,
+        "samples": samples,
+        "axes": "column i: n.v = (i + 1/2) / W; row j: perceptual roughness (j + 1/2) / H; "
+        "row 0 (first in the file) smoothest",
+        "use": "specular = prefiltered * (F0 * R + F90 * G)"
+        if variant == "gltf"
+        else "specular = prefiltered * mix(R, G, F0)",
+    }
+    write_brdf_lut(folder / "brdf_lut.exr", lut)
+    write_brdf_lut(folder / "brdf_lut.png", lut)
+    return [
+        file_entry(
+            "brdf_lut",
+            "brdf_lut.exr",
+            format="exr",
+            pixel_type="float32",
+            channels=["R", "G"],
+            shape=[size, size, 2],
+            **fields,
+        ),
+        file_entry(
+            "brdf_lut",
+            "brdf_lut.png",
+            format="png",
+            pixel_type="uint16",
+            channels=["R", "G", "B=0"],
+            shape=[size, size, 3],
+            **fields,
+        ),
+    ], cached
+
+
+PREVIEW_HEIGHT = 128  # lat-long previews are 2H x H
+
+
+def _preview_outputs(
+    folder: Path, settings: Any, files: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    from satbake.diffuse import lookup
+    from satbake.manifest import file_entry
+    from satbake.previews import contact_sheet, cube_lookup, latlong, write_image, write_latlong
+
+    sources: list[tuple[str, str, Any]] = []  # (label, stem, lookup)
+    for role, group in (
+        ("chain", _group(files, "chain")),
+        ("irradiance", _group(files, "irradiance")),
+    ):
+        for k in sorted({k for k, _ in group}):
+            dp, cubes = group.get((k, "dual-paraboloid")), group.get((k, "cube"))
+            if dp:
+                faces = _read_faces(folder, dp, pb.FACE_NAMES).astype(np.float64)
+                pad = int(dp[0]["padding"])
+                fn = (lambda f, p: lambda d: lookup(f, p, d))(faces, pad)
+                entry = dp[0]
+            elif cubes:
+                from satbake.cube import CUBE_FACE_NAMES
+
+                fn = cube_lookup(_read_faces(folder, cubes, CUBE_FACE_NAMES))
+                entry = cubes[0]
+            else:
+                continue
+            if role == "chain":
+                label = f"{entry['lobe']} r={float(entry['roughness']):.2f}"
+                stem = f"preview_chain_{entry['lobe']}_{k:02d}"
+            else:
+                label, stem = "irradiance E/pi", "preview_irradiance"
+            sources.append((label, stem, (fn, entry["path"])))
+    if not sources:
+        return []
+    entries = []
+    tiles = []
+    ext = settings.preview_format
+    for label, stem, (fn, source) in sources:
+        image = latlong(fn, PREVIEW_HEIGHT)
+        name = f"{stem}.{ext}"
+        write_latlong(folder / name, image)
+        entries.append(
+            file_entry(
+                "preview",
+                name,
+                kind="latlong",
+                format=ext,
+                pixel_type="rgbe" if ext == "hdr" else "float32",
+                shape=list(image.shape),
+                source=source,
+                convention="conventions.md section 2 (equirect, row 0 looks up)",
+            )
+        )
+        tiles.append((label, image))
+    mean = float(np.mean(tiles[0][1] @ np.array([0.2126, 0.7152, 0.0722])))
+    exposure = math.log2(0.18 / mean) if mean > 0.0 else 0.0
+    sheet = contact_sheet(tiles, PREVIEW_HEIGHT, 4, exposure)
+    write_image(folder / "preview_sheet.png", sheet, "uint8")
+    entries.append(
+        file_entry(
+            "preview",
+            "preview_sheet.png",
+            kind="contact_sheet",
+            format="png",
+            pixel_type="uint8",
+            shape=list(sheet.shape),
+            exposure=exposure,
+            tonemap="aces",
+            tiles=[label for label, _ in tiles],
+        )
+    )
+    return entries
+
+
+def write_engine_outputs(
+    folder: str | Path, settings: Any, files: list[dict[str, Any]]
+) -> tuple[list[dict[str, Any]], dict[str, float], list[dict[str, Any]], dict[str, Any]]:
+    """KTX2 / DDS cube maps, the BRDF LUT and previews into the staging ``folder``.
+
+    Reads the chain / irradiance EXRs the bake has just written (``files`` are their manifest
+    entries).  Returns (manifest entries, timings, skipped, extra manifest information).
+    """
+    folder = Path(folder)
+    outputs = set(settings.outputs)
+    entries: list[dict[str, Any]] = []
+    timings: dict[str, float] = {}
+    skipped: list[dict[str, Any]] = []
+    extra: dict[str, Any] = {}
+    if {"ktx2", "dds"} & set(settings.formats):
+        t0 = time.perf_counter()
+        entries += _cube_outputs(folder, settings, files, skipped)
+        timings["cubemaps"] = time.perf_counter() - t0
+    if "brdf_lut" in outputs:
+        t0 = time.perf_counter()
+        lut_entries, cached = _brdf_outputs(folder, settings)
+        entries += lut_entries
+        extra["brdf_lut"] = {"cached": cached, "cache": str(lut_cache_dir())}
+        timings["brdf_lut"] = time.perf_counter() - t0
+    if "preview" in outputs:
+        t0 = time.perf_counter()
+        entries += _preview_outputs(folder, settings, files)
+        timings["preview"] = time.perf_counter() - t0
+    return entries, timings, skipped, extra

@@ -1,0 +1,1 @@
+"""Test-only GL harness shaders and helpers for the runtime-shader tests."""
