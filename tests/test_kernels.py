@@ -43,11 +43,9 @@ def test_real_roots_are_the_checkout_folders():
 
 def test_includes_resolve_once_and_defines_follow_version(fake_roots):
     gl = fake_roots / "gl"
-    (gl / "include" / "a.glsl").write_text('#include "b.glsl"\nfloat a() { return B; }\n')
-    (gl / "include" / "b.glsl").write_text("#define B 2.0\n")
-    (gl / "main.comp").write_text(
-        '// header\n#version 430\n#include "a.glsl"\n#include "b.glsl"  // again: skipped\nX\n'
-    )
+    fixture = ROOT / "tests" / "gl" / "loader_fixture"  # GLSL stays in .glsl/.comp files
+    for name in ("main.comp", "include/a.glsl", "include/b.glsl"):
+        (gl / name).write_text((fixture / name).read_text())
     text = kernels.source("gl", "main.comp", {"N": 3, "F": 0.5, "ON": True, "T": "uint"})
     lines = text.splitlines()
     assert lines[:2] == ["// header", "#version 430"]
