@@ -75,9 +75,29 @@ def machine_line(info: dict[str, Any]) -> str:
     )
 
 
-def write_json(path: Path, data: Any) -> None:
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Top-level keys indented, each element of a list of rows on one line, floats to 6 digits."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1, default=_json_default) + "\n")
+    parts = []
+    for key, value in _rounded(data).items():
+        if isinstance(value, list) and value and isinstance(value[0], dict):
+            rows = ",\n  ".join(json.dumps(v, default=_json_default) for v in value)
+            parts.append(f"{json.dumps(key)}: [\n  {rows}\n ]")
+        else:
+            text = json.dumps(value, indent=1, default=_json_default).replace("\n", "\n ")
+            parts.append(f"{json.dumps(key)}: {text}")
+    path.write_text("{\n " + ",\n ".join(parts) + "\n}\n")
+
+
+def _rounded(obj: Any) -> Any:
+    if isinstance(obj, float | np.floating):
+        x = float(obj)
+        return x if not math.isfinite(x) or x == 0 else float(f"{x:.6g}")
+    if isinstance(obj, dict):
+        return {k: _rounded(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_rounded(v) for v in obj]
+    return obj
 
 
 def _json_default(obj: Any) -> Any:
