@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from satbake import kernels
+from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
 from satbake.sat import EncodingPlan, SatTable
 
@@ -28,21 +29,7 @@ PROFILES = ("auto", "gpu", "cpu")
 TARGET_WORK_ITEMS = 1 << 18  # column-scan parallelism to aim for on a GPU
 
 
-@dataclass(frozen=True)
-class ScanShape:
-    """Work-group geometry (defines of cl/sat.cl); see gl.ScanShape."""
-
-    row_mode: int
-    row_threads: int
-    row_items: int
-    col_threads: int
-    col_lanes: int
-
-
-SCAN_SHAPES = {
-    "gpu": ScanShape(row_mode=0, row_threads=256, row_items=4, col_threads=64, col_lanes=1),
-    "cpu": ScanShape(row_mode=1, row_threads=8, row_items=1, col_threads=8, col_lanes=16),
-}
+SCAN_SHAPES = {"gpu": GPU_SCAN, "cpu": SOFTWARE_SCAN}
 
 
 @dataclass

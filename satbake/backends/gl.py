@@ -29,6 +29,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from satbake import kernels
+from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
 from satbake.sat import EncodingPlan, SatTable
 
@@ -54,23 +55,7 @@ def _current(method: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-@dataclass(frozen=True)
-class ScanShape:
-    """Work-group geometry of the scan kernels (defines of sat_rows.comp / sat_cols.comp)."""
-
-    row_mode: int  # 0: one work group per row (shared-memory scan); 1: one invocation per row
-    row_threads: int
-    row_items: int
-    col_threads: int
-    col_lanes: int
-
-
-SCAN_SHAPES = {
-    "gpu": ScanShape(row_mode=0, row_threads=256, row_items=4, col_threads=64, col_lanes=1),
-    # llvmpipe runs 8 invocations per SIMD batch and pays for every barrier with a coroutine
-    # switch: serial rows, and 8 x 16 lanes per column group give full-vector loads.
-    "software": ScanShape(row_mode=1, row_threads=8, row_items=1, col_threads=8, col_lanes=16),
-}
+SCAN_SHAPES = {"gpu": GPU_SCAN, "software": SOFTWARE_SCAN}
 
 
 @dataclass
