@@ -128,11 +128,16 @@ def from_source(source: Any, size: int, max_sub: int = 4) -> np.ndarray:
     """Cube faces ``[6, S, S, 3]`` float32: each texel the solid-angle-weighted mean of
     ``k x k`` stratified ``source.lookup`` sub-samples (the cube's level 0).
 
-    ``k = ceil(2 texel / source texel)`` at the face centre (2 / S radians), in [2, max_sub]: the
-    rule of :func:`satbake.paraboloid.choose_supersample`, capped for speed.
+    ``k`` = :func:`satbake.paraboloid.supersample_for` of the face-centre texel (2 / S radians),
+    capped at ``max_sub`` for speed.
     """
-    texel = 2.0 / size
-    k = int(min(max_sub, max(2, math.ceil(2.0 * texel / max(source.texel_angle, 1e-9)))))
+    from satbake.paraboloid import supersample_for
+
+    k = supersample_for(2.0 / size, source.texel_angle, max_sub)
+    from satbake import resample  # compiled path for equirect sources (same arithmetic)
+
+    if resample.supports(source):
+        return resample.cube(source, size, k)
     offsets = (np.arange(k) + 0.5) / k
     oy, ox = np.meshgrid(offsets, offsets, indexing="ij")
     out = np.empty((6, size, size, 3), dtype=np.float32)

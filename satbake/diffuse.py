@@ -38,6 +38,7 @@ only filters what the analytic parts cannot.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -387,23 +388,49 @@ def downsample(data: np.ndarray, size: int, padding: int, new_size: int) -> np.n
     if size % new_size:
         raise ValueError(f"face size {size} is not a multiple of {new_size}")
     b = size // new_size
-    inner = np.asarray(
-        data[:, padding : padding + size, padding : padding + size], dtype=np.float64
-    )
     if b == 1:
-        return inner
+        inner = data[:, padding : padding + size, padding : padding + size]
+        return np.array(inner, dtype=np.float64)
     omega = pb.texel_solid_angles(size, 0)
-    channels = inner.shape[-1]
-    weighted = (inner * omega[None, :, :, None]).reshape(2, new_size, b, new_size, b, channels)
-    total = omega.reshape(new_size, b, new_size, b).sum(axis=(1, 3))
-    return np.asarray(weighted.sum(axis=(2, 4)) / total[None, :, :, None])
+    out = np.empty((data.shape[0], new_size, new_size, data.shape[-1]))
+    _downsample_kernel(data, omega, int(padding), int(b), out)
+    return out
 
 
+@numba.njit(parallel=True, cache=True)
+def _downsample_kernel(data, omega, padding, b, out):  # type: ignore[no-untyped-def]
+    """out[f, J, I] = sum_(b x b block) F omega / sum omega, float64 accumulation."""
+    faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
+    for row in numba.prange(faces * n):
+        f = row // n
+        jj = row - f * n
+        acc = np.zeros(channels)
+        for ii in range(n):
+            acc[:] = 0.0
+            total = 0.0
+            for dj in range(b):
+                j = jj * b + dj
+                for di in range(b):
+                    i = ii * b + di
+                    w = omega[j, i]
+                    total += w
+                    for c in range(channels):
+                        acc[c] += float(data[f, padding + j, padding + i, c]) * w
+            for c in range(channels):
+                out[f, jj, ii, c] = acc[c] / total
+
+
+@functools.lru_cache(maxsize=16)
 def face_grid(size: int, padding: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Texel-centre ``s``, ``t`` ``[M, M]`` and directions ``[2, M, M, 3]`` of both faces."""
+    """Texel-centre ``s``, ``t`` ``[M, M]`` and directions ``[2, M, M, 3]`` of both faces.
+
+    Cached per (size, padding); the arrays are read-only.
+    """
     c = pb.coordinates(size, padding)
     t, s = np.meshgrid(c, c, indexing="ij")
     dirs = np.stack([pb.face_to_dir(f, s, t) for f in (pb.FRONT, pb.BACK)])
+    for a in (s, t, dirs):
+        a.flags.writeable = False
     return s, t, dirs
 
 

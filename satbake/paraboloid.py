@@ -20,6 +20,7 @@ antiderivative of sat-math.md section 7.2.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -82,12 +83,17 @@ def _phi(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return 2.0 * (u / a * np.arctan(v / a) + v / b * np.arctan(u / b))
 
 
+@functools.lru_cache(maxsize=32)
 def texel_solid_angles(size: int, padding: int) -> np.ndarray:
-    """Exact solid angle (sr) of every texel of one face, ``[M, M]`` (same for both faces)."""
+    """Exact solid angle (sr) of every texel of one face, ``[M, M]`` (same for both faces).
+
+    Cached per (size, padding) and returned read-only: copy before modifying.
+    """
     edges = 2.0 * (np.arange(size + 2 * padding + 1) - padding) / size - 1.0
-    t0, s0 = np.meshgrid(edges[:-1], edges[:-1], indexing="ij")
-    t1, s1 = np.meshgrid(edges[1:], edges[1:], indexing="ij")
-    return _phi(s1, t1) - _phi(s0, t1) - _phi(s1, t0) + _phi(s0, t0)
+    corners = _phi(edges[None, :], edges[:, None])  # [t edge, s edge]
+    out = corners[1:, 1:] - corners[:-1, 1:] - corners[1:, :-1] + corners[:-1, :-1]
+    out.flags.writeable = False
+    return out
 
 
 def _strip_integral(s: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray:
@@ -101,6 +107,7 @@ def _strip_integral(s: np.ndarray, t0: np.ndarray, t1: np.ndarray) -> np.ndarray
     return np.where(t1 > t0, prim(t1) - prim(t0), 0.0)
 
 
+@functools.lru_cache(maxsize=32)
 def disc_solid_angles(size: int, padding: int, samples: int = 256) -> np.ndarray:
     """Solid angle of the part of each texel inside the unit disc, ``[M, M]``.
 
@@ -108,7 +115,7 @@ def disc_solid_angles(size: int, padding: int, samples: int = 256) -> np.ndarray
     ``sum(L * disc_solid_angles) / (4 pi)`` over both faces is the sphere's mean radiance.
     Texels wholly inside are exact; texels cut by the rim integrate J exactly along t (clipped
     to the disc) and by the midpoint rule over ``samples`` strips along s (about 1e-7 relative
-    in all at N = 64).
+    in all at N = 64).  Cached per arguments and returned read-only: copy before modifying.
     """
     full = texel_solid_angles(size, padding)
     c = coordinates(size, padding)
@@ -119,12 +126,15 @@ def disc_solid_angles(size: int, padding: int, samples: int = 256) -> np.ndarray
     r_max2 = far[:, None] ** 2 + far[None, :] ** 2
     out = np.where(r_max2 <= 1.0, full, 0.0)
     offsets = ((np.arange(samples) + 0.5) / samples - 0.5) * 2.0 * half
-    for j, i in np.argwhere((r_max2 > 1.0) & (r_min2 < 1.0)):
-        s = c[i] + offsets
+    rim_j, rim_i = np.nonzero((r_max2 > 1.0) & (r_min2 < 1.0))
+    for start in range(0, rim_j.size, 1024):  # bounded temporaries [texels, samples]
+        j, i = rim_j[start : start + 1024], rim_i[start : start + 1024]
+        s = c[i, None] + offsets[None, :]
         reach = np.sqrt(np.maximum(1.0 - s * s, 0.0))
-        t0 = np.maximum(c[j] - half, -reach)
-        t1 = np.minimum(c[j] + half, reach)
-        out[j, i] = float(np.sum(_strip_integral(s, t0, t1)) * (2.0 * half / samples))
+        t0 = np.maximum(c[j, None] - half, -reach)
+        t1 = np.minimum(c[j, None] + half, reach)
+        out[j, i] = np.sum(_strip_integral(s, t0, t1), axis=1) * (2.0 * half / samples)
+    out.flags.writeable = False
     return out
 
 
@@ -164,15 +174,27 @@ class Faces:
         return np.asarray(total) / (4.0 * math.pi)
 
 
-def choose_supersample(source: RadianceSource, size: int) -> int:
-    """Sub-samples per texel axis so sub-samples are <= half a source texel apart at the centre.
+def supersample_for(texel: float, source_texel: float, cap: int = 16) -> int:
+    """Sub-samples per texel axis for a texel of angular size ``texel`` (radians) over a source
+    whose texels are ``source_texel`` across.
 
-    A face texel spans ``4 / N`` radians at the face centre (the widest anywhere); clamped to
-    [2, 16] — beyond 16 a source is many times sharper than the face and is averaged by 256
-    stratified sub-samples per texel.
+    Magnification (``texel <= source_texel``): 1, the bilinear interpolant at the texel centre —
+    which *is* its footprint average wherever the footprint stays inside one source texel cell
+    (a bilinear function's mean over a centred square is its centre value), as texture hardware
+    does.  Minification: ``ceil(2 texel / source_texel)``, sub-samples <= half a source texel
+    apart, in [2, cap].
     """
-    centre_texel = 4.0 / size
-    return int(min(16, max(2, math.ceil(2.0 * centre_texel / max(source.texel_angle, 1e-9)))))
+    ratio = texel / max(source_texel, 1e-9)
+    if ratio <= 1.0:
+        return 1
+    return int(min(cap, max(2, math.ceil(2.0 * ratio))))
+
+
+def choose_supersample(source: RadianceSource, size: int) -> int:
+    """:func:`supersample_for` of the face-centre texel (``4 / N`` radians, the widest anywhere);
+    capped at 16 — beyond it a source is many times sharper than the face and is averaged by 256
+    stratified sub-samples per texel."""
+    return supersample_for(4.0 / size, source.texel_angle)
 
 
 def to_dual_paraboloid(
@@ -192,6 +214,10 @@ def to_dual_paraboloid(
         raise ValueError(f"face size must be >= 4 texels, not {size}")
     pad = padding_for(3, max(1, size // 8)) if padding is None else int(padding)
     k = choose_supersample(probe, size) if supersample is None else int(supersample)
+    from satbake import resample  # compiled path for equirect sources (same arithmetic)
+
+    if resample.supports(probe):
+        return Faces(resample.dual_paraboloid(probe, size, pad, k), size, pad, k)
     c = coordinates(size, pad)
     m = c.size
     sub = ((np.arange(k) + 0.5) / k - 0.5) * (2.0 / size)

@@ -40,6 +40,8 @@ def face_layout(probe: Probe, settings: Settings) -> tuple[int, int, int]:
     size = settings.face_size or auto_face_size(probe)
     max_width = settings.max_width or max(1, size // 8)
     padding = settings.padding
+    if padding is None and not {"sat", "faces"} & set(settings.outputs):
+        padding = 1  # nothing reads the faces' pad but the 1-texel ring of the r = 0 level
     if padding is None:
         padding = padding_for(max(settings.orders), max_width)
     return size, padding, max_width

@@ -181,6 +181,11 @@ class Probe:
                 total += w @ row
         return total / (weights.sum() * images.shape[0])
 
+    @property
+    def world_to_source(self) -> np.ndarray | None:
+        """3 x 3 matrix taking world directions to the source's own frame (None: identity)."""
+        return self._world_to_source
+
     @cached_property
     def _world_to_source(self) -> np.ndarray | None:
         """Matrix taking world directions to source directions (None for the identity)."""

@@ -172,12 +172,56 @@ def plan_encoding(
         return EncodingPlan(
             encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max
         )
-    return _plan_wrap(data, mean, order, w_max)
+    if order == 3:
+        return _plan_wrap(data, mean, order, w_max, 128)
+    plan = _plan_wrap(data, mean, order, w_max, 64)
+    if _needs_128_bits(image, data, plan):
+        return _plan_wrap(data, mean, order, w_max, 128)
+    return plan
 
 
-def _plan_wrap(data: np.ndarray, mean: np.ndarray, order: int, w_max: int) -> EncodingPlan:
+PRECISION_WIDTH = 5
+"""Narrowest kernel width the relative-precision rule of ``wrap`` plans for (docs/encodings.md)."""
+PRECISION_RELATIVE = 1e-6
+"""Orders 1-2 use 128-bit words when a 64-bit step's half exceeds this fraction of the darkest
+``PRECISION_WIDTH`` box average: a 10x margin under the 1e-5 relative target at widths >= 5."""
+
+
+def _needs_128_bits(image: np.ndarray, data: np.ndarray, plan: EncodingPlan) -> bool:
+    """The relative-precision rule: a non-negative channel whose darkest ``PRECISION_WIDTH`` box
+    mean is below ``step / 2 / PRECISION_RELATIVE`` (signed channels have no relative error to
+    keep).  The darkest texel bounds every box mean below, so the box is only computed when the
+    texel test fails."""
+    assert plan.step is not None
+    lowest = data.min(axis=0) if data.size else np.zeros(data.shape[-1])
+    candidates = (lowest >= 0.0) & (plan.step / 2.0 > PRECISION_RELATIVE * lowest)
+    if not np.any(candidates):
+        return False
+    darkest = _darkest_box(np.asarray(image, dtype=np.float64)[..., candidates], PRECISION_WIDTH)
+    return bool(
+        np.any((darkest > 0.0) & (plan.step[candidates] / 2.0 > PRECISION_RELATIVE * darkest))
+    )
+
+
+def _darkest_box(image: np.ndarray, width: int) -> np.ndarray:
+    """Per channel, the smallest mean of any ``width x width`` texel block of ``[M, M, C]``.
+
+    Every order-n kernel of width ``width`` is an average of such box means, so (up to the
+    wider boxes, which average over more texels) this bounds the darkest filter result below.
+    """
+    if image.ndim != 3 or min(image.shape[:2]) < width:
+        return np.zeros(image.shape[-1])
+    s = np.zeros((image.shape[0] + 1, image.shape[1] + 1, image.shape[2]))
+    s[1:, 1:] = np.cumsum(np.cumsum(image, axis=0), axis=1)
+    w = width
+    box = s[w:, w:] - s[:-w, w:] - s[w:, :-w] + s[:-w, :-w]
+    return np.asarray(box.min(axis=(0, 1))) / (w * w)
+
+
+def _plan_wrap(
+    data: np.ndarray, mean: np.ndarray, order: int, w_max: int, bits: int
+) -> EncodingPlan:
     """Power-of-two steps per channel: the finest for which every filter result fits in bits - 1."""
-    bits = 64 if order <= 2 else 128
     kmax = _peak_kernel_weight(order, w_max)
     count = data.shape[0]
     steps, offsets_q = [], []

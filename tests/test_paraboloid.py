@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from satbake import paraboloid as pb
+from tests.conftest import SHARED_PROBES
 
 
 def _random_dirs(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -122,3 +123,37 @@ def test_padding_holds_real_directions_not_clamped_values():
     dark = faces.front[..., 0] < 0.01
     assert bright.any(), "the padding reaches -Y directions"
     assert np.all(y[bright] < -0.45) and np.all(y[dark] > -0.55)
+
+
+@pytest.mark.parametrize(("rotate", "flip_x"), [(0.0, False), (37.0, True)])
+def test_compiled_equirect_resampling_equals_the_numpy_path(monkeypatch, rotate, flip_x):
+    """satbake.resample does the numpy path's float64 arithmetic per sub-sample, fused; both
+    round to float32 at the end, so they may differ by one float32 ulp per texel (2^-23 relative,
+    bounded here by 2^-22 for the float64 summation-order difference before rounding)."""
+    from satbake import cube, resample
+    from satbake.probe import load_probe
+
+    probe = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr", rotate=rotate, flip_x=flip_x)
+    assert resample.supports(probe)
+    fast_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
+    fast_cube = cube.from_source(probe, 32)
+    monkeypatch.setattr(resample, "supports", lambda source: False)
+    slow_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
+    slow_cube = cube.from_source(probe, 32)
+    for fast, slow in ((fast_faces, slow_faces), (fast_cube, slow_cube)):
+        assert fast.shape == slow.shape and fast.dtype == slow.dtype == np.float32
+        rel = np.abs(fast.astype(np.float64) - slow) / np.maximum(np.abs(slow), 1e-30)
+        assert rel.max() <= 2.0**-22, rel.max()
+
+
+def test_cached_solid_angles_are_read_only_and_exact_sums():
+    """Cached tables cannot be modified by a caller; the two unit discs tile the sphere (4 pi to
+    the quadrature's ~1e-7 relative at N = 64, docstring) and the full texels sum to the closed
+    form over the padded square."""
+    disc = pb.disc_solid_angles(64, 3)
+    full = pb.texel_solid_angles(64, 3)
+    assert not disc.flags.writeable and not full.flags.writeable
+    assert pb.disc_solid_angles(64, 3) is disc
+    assert abs(2.0 * disc.sum() / (4.0 * math.pi) - 1.0) < 1e-6
+    edge = 1.0 + 2.0 * 3 / 64
+    assert abs(full.sum() / (4.0 * pb._phi(np.float64(edge), np.float64(edge))) - 1.0) < 1e-12

@@ -151,3 +151,29 @@ def test_paper_encoding_fails_where_the_design_says_and_wrap_does_not(rng):
     wrap = _table(image, 3, "wrap", 3).filter(3)
     assert np.max(np.abs(paper[ok] - ref[ok]) / ref[ok]) > 1.0
     assert np.max(np.abs(wrap[ok] - ref[ok]) / ref[ok]) < 1e-9
+
+
+def test_wrap_uses_128_bits_where_64_would_lose_relative_precision():
+    """Orders 1-2 keep every width >= 5 filter result of a non-negative image within 1e-5
+    relative (the step's half is <= PRECISION_RELATIVE = 1e-6 of the darkest 5 x 5 box mean):
+    a 1e8 dynamic range at N = 1024 needs 128-bit words at order 2; an ordinary image, or a
+    signed one (no relative error to keep), stays at 64 bits."""
+    m = 1024
+    dark = np.full((m, m, 1), 1e-4, dtype=np.float32)
+    dark[500:504, 500:504] = 1e4
+    plan64 = sat._plan_wrap(
+        dark.reshape(-1, 1).astype(np.float64), np.array([dark.mean()]), 2, 256, 64
+    )
+    assert plan64.step[0] / 2 > 1e-6 * 1e-4  # the case the rule exists for
+    plan = sat.plan_encoding(dark, 2, "wrap", 256)
+    assert plan.bits == 128 and plan.step[0] / 2 <= sat.PRECISION_RELATIVE * 1e-4
+    assert sat.plan_encoding(dark, 1, "wrap", 256).bits == 64  # order 1 has the headroom
+    signed = dark - np.float32(dark.mean())
+    assert sat.plan_encoding(signed, 2, "wrap", 256).bits == 64
+    ordinary = np.random.default_rng(7).uniform(0.1, 10.0, (256, 256, 3)).astype(np.float32)
+    assert sat.plan_encoding(ordinary, 2, "wrap", 32).bits == 64
+    # At the darkest spot the 128-bit table gives a width-5 tent within step / 2 (+ the float64
+    # rounding of the decode, a few ulps of the result).
+    table = sat.SatTable(sat.reference_table(dark, plan), plan)
+    got = table.sample(np.array([100]), np.array([100]), 5)[0, 0]
+    assert abs(got - np.float32(1e-4)) <= plan.step[0] / 2 + 1e-4 * 2.0**-50
