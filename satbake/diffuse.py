@@ -398,7 +398,7 @@ def downsample(data: np.ndarray, size: int, padding: int, new_size: int) -> np.n
 
 
 @numba.njit(parallel=True, cache=True)
-def _downsample_kernel(data, omega, padding, b, out):  # type: ignore[no-untyped-def]
+def _downsample_kernel(data, omega, padding, b, out):
     """out[f, J, I] = sum_(b x b block) F omega / sum omega, float64 accumulation."""
     faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
     for row in numba.prange(faces * n):

@@ -22,7 +22,7 @@ Rows run in parallel (``prange``); compiled once, cached on disk beside this mod
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypeGuard
 
 import numba
 import numpy as np
@@ -32,7 +32,7 @@ from satbake.paraboloid import coordinates
 from satbake.probe import Probe
 
 
-def supports(source: Any) -> bool:
+def supports(source: Any) -> TypeGuard[Probe]:
     """True when ``source`` is an equirect :class:`~satbake.probe.Probe` these kernels can read."""
     return (
         isinstance(source, Probe)
@@ -66,7 +66,7 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, inline="always")
-def _equirect_read(pixels, rot, dx, dy, dz, acc, weight):  # type: ignore[no-untyped-def]
+def _equirect_read(pixels, rot, dx, dy, dz, acc, weight):
     """acc += weight * bilinear(pixels, direction) (direction in world frame, unit length)."""
     sx = rot[0, 0] * dx + rot[0, 1] * dy + rot[0, 2] * dz
     sy = rot[1, 0] * dx + rot[1, 1] * dy + rot[1, 2] * dz
@@ -101,7 +101,7 @@ def _equirect_read(pixels, rot, dx, dy, dz, acc, weight):  # type: ignore[no-unt
 
 
 @numba.njit(parallel=True, cache=True)
-def _dp_kernel(pixels, rot, coords, texel, k, out):  # type: ignore[no-untyped-def]
+def _dp_kernel(pixels, rot, coords, texel, k, out):
     m = coords.size
     for row in numba.prange(2 * m):
         face = row // m
@@ -133,7 +133,7 @@ def _dp_kernel(pixels, rot, coords, texel, k, out):  # type: ignore[no-untyped-d
 
 
 @numba.njit(parallel=True, cache=True)
-def _cube_kernel(pixels, rot, basis, size, k, out):  # type: ignore[no-untyped-def]
+def _cube_kernel(pixels, rot, basis, size, k, out):
     for row in numba.prange(6 * size):
         face = row // size
         j = row - face * size
