@@ -323,9 +323,19 @@ def run_job(job: Job) -> BakeResult:
     )
 
 
-def _worker_init(log_format: str, log_level: int) -> None:
+def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
-    install test faults."""
+    install test faults, and use ``threads`` compiled-kernel threads (0: numba's default).
+
+    Workers share the CPUs: ``jobs`` workers of ``cpu_count`` threads each would oversubscribe
+    them, and a parallel kernel then waits at its barrier for a thread the OS has preempted (a
+    scheduler slice, milliseconds, per kernel).  :class:`WorkerPool` gives each worker
+    ``cpu_count // jobs`` threads.
+    """
+    if threads > 0:
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)  # before numba loads in this worker
+        if "numba" in sys.modules:
+            sys.modules["numba"].set_num_threads(threads)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
@@ -447,6 +457,7 @@ class WorkerPool:
         self.jobs = jobs
         self.budget = budget
         self._log = (log_format, log_level)
+        self._threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
         self._on_done = on_done
         self._executor: concurrent.futures.ProcessPoolExecutor | None = None
         self._running: dict[concurrent.futures.Future[BakeResult], _Running] = {}
@@ -485,7 +496,7 @@ class WorkerPool:
                 max_workers=self.jobs,
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_worker_init,
-                initargs=self._log,
+                initargs=(*self._log, self._threads),
             )
         try:
             future = self._executor.submit(run_job, job)

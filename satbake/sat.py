@@ -172,8 +172,6 @@ def plan_encoding(
         return EncodingPlan(
             encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max
         )
-    if order == 3:
-        return _plan_wrap(data, mean, order, w_max, 128)
     plan = _plan_wrap(data, mean, order, w_max, 64)
     if _needs_128_bits(image, data, plan):
         return _plan_wrap(data, mean, order, w_max, 128)
@@ -183,18 +181,28 @@ def plan_encoding(
 PRECISION_WIDTH = 5
 """Narrowest kernel width the relative-precision rule of ``wrap`` plans for (docs/encodings.md)."""
 PRECISION_RELATIVE = 1e-6
-"""Orders 1-2 use 128-bit words when a 64-bit step's half exceeds this fraction of the darkest
-``PRECISION_WIDTH`` box average: a 10x margin under the 1e-5 relative target at widths >= 5."""
+"""A table uses 128-bit words when a 64-bit step's half exceeds this fraction of a channel's
+scale: the darkest ``PRECISION_WIDTH`` box mean of a non-negative channel (a 10x margin under the
+1e-5 relative target at widths >= 5), the peak magnitude of a signed one."""
 
 
 def _needs_128_bits(image: np.ndarray, data: np.ndarray, plan: EncodingPlan) -> bool:
-    """The relative-precision rule: a non-negative channel whose darkest ``PRECISION_WIDTH`` box
-    mean is below ``step / 2 / PRECISION_RELATIVE`` (signed channels have no relative error to
-    keep).  The darkest texel bounds every box mean below, so the box is only computed when the
-    texel test fails."""
+    """The precision rule (docs/encodings.md): 64-bit words unless their step loses
+    ``PRECISION_RELATIVE`` of some channel's scale.  A non-negative channel's scale is its darkest
+    ``PRECISION_WIDTH`` box mean (relative error of every filter result of width >= 5; the darkest
+    texel bounds it below, so the box is only computed when the texel test fails); a signed
+    channel's (e.g. a residual's) is its peak ``max |x|`` (it has no relative error to keep).
+    All-zero channels need nothing."""
     assert plan.step is not None
-    lowest = data.min(axis=0) if data.size else np.zeros(data.shape[-1])
-    candidates = (lowest >= 0.0) & (plan.step / 2.0 > PRECISION_RELATIVE * lowest)
+    if not data.size:
+        return False
+    half = plan.step / 2.0
+    lowest = data.min(axis=0)
+    peak = np.abs(data).max(axis=0)
+    signed = lowest < 0.0
+    if np.any(signed & (half > PRECISION_RELATIVE * peak)):
+        return True
+    candidates = ~signed & (peak > 0.0) & (half > PRECISION_RELATIVE * lowest)
     if not np.any(candidates):
         return False
     darkest = _darkest_box(np.asarray(image, dtype=np.float64)[..., candidates], PRECISION_WIDTH)

@@ -154,7 +154,7 @@ def test_paper_encoding_fails_where_the_design_says_and_wrap_does_not(rng):
 
 
 def test_wrap_uses_128_bits_where_64_would_lose_relative_precision():
-    """Orders 1-2 keep every width >= 5 filter result of a non-negative image within 1e-5
+    """Tables keep every width >= 5 filter result of a non-negative image within 1e-5
     relative (the step's half is <= PRECISION_RELATIVE = 1e-6 of the darkest 5 x 5 box mean):
     a 1e8 dynamic range at N = 1024 needs 128-bit words at order 2; an ordinary image, or a
     signed one (no relative error to keep), stays at 64 bits."""
@@ -170,6 +170,12 @@ def test_wrap_uses_128_bits_where_64_would_lose_relative_precision():
     assert sat.plan_encoding(dark, 1, "wrap", 256).bits == 64  # order 1 has the headroom
     signed = dark - np.float32(dark.mean())
     assert sat.plan_encoding(signed, 2, "wrap", 256).bits == 64
+    # Order 3: a signed residual with moderate widths keeps 1e-6 of its peak in 64 bits; the
+    # sunny non-negative image needs 128.
+    residual = np.random.default_rng(3).normal(0.0, 1.0, (256, 256, 4)).astype(np.float32)
+    plan3 = sat.plan_encoding(residual, 3, "wrap", 40)
+    assert plan3.bits == 64 and np.all(plan3.step / 2 <= 1e-6 * np.abs(residual).max((0, 1)))
+    assert sat.plan_encoding(dark, 3, "wrap", 128).bits == 128
     ordinary = np.random.default_rng(7).uniform(0.1, 10.0, (256, 256, 3)).astype(np.float32)
     assert sat.plan_encoding(ordinary, 2, "wrap", 32).bits == 64
     # At the darkest spot the 128-bit table gives a width-5 tent within step / 2 (+ the float64
