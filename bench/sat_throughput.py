@@ -4,8 +4,13 @@ For each backend (gl: both algorithms), size, encoding and order, on a seeded lo
 face (float32 ``[N, N, 3]``):
 
 * ``build``: median time to build the table with the face already on the device (GPU backends:
-  ``build_on_device``, which waits for the device; CPU: the fused pass into preallocated storage,
-  or ``reference_table`` for cpu-reference);
+  ``build_on_device``, which waits for the device; CPU: the streaming sweep into preallocated
+  storage, with the backend's default threads, or ``reference_table`` for cpu-reference);
+* ``orders 1+2+3`` (cpu-fast, when orders 1, 2 and 3 are all measured): one
+  ``cpu_fast.build_many_into`` call building the three tables of an encoding, as
+  ``CPUBackend.build_many`` does; plans that share the input transform (``paper``: always) are
+  fused into one sweep, the others (``wrap``: each order has its own step) are built one after
+  another.  ``groups`` says which orders shared a sweep;
 * ``copy``: median time of a plain copy of the same float32 array on the same device (GL:
   ``glCopyBufferSubData``, and the ``gl/copy.comp`` shader as ``copy_cs``; CL: buffer-to-buffer
   ``enqueue_copy``; CPU: ``np.copyto`` into a preallocated array), measured in the same run;
@@ -100,6 +105,11 @@ class Runner:
             "copy": _median_of(lambda: self.backend.copy_on_device(staged, "buffer"), repeats),
             "copy_cs": _median_of(lambda: self.backend.copy_on_device(staged, "shader"), repeats),
         }
+
+    def build_many(self, staged: Any, plans: list[EncodingPlan], repeats: int) -> float:
+        """Median seconds of one ``build_many_into`` of ``plans`` (cpu-fast only)."""
+        outs = [cpu_fast.empty_table(staged, plan) for plan in plans]
+        return median_time(lambda: cpu_fast.build_many_into(staged, plans, outs), repeats)
 
     def build(self, staged: Any, plan: EncodingPlan, repeats: int) -> tuple[float, float]:
         """(median build seconds, download seconds of one result)."""
@@ -221,6 +231,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         "mtexel_per_s": size * size / build / 1e6,
                         "repeats": repeats,
                     }
+                    if name == "cpu-fast":
+                        row["threads"] = cpu_fast.threads_for(plan, cpu_fast.default_threads())
                     rows.append(row)
                     print(
                         f"[bench] {name:13s} {size:5d} {encoding:5s} o{order}: "
@@ -229,6 +241,35 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         file=sys.stderr,
                         flush=True,
                     )
+                if name == "cpu-fast" and set(orders) >= {1, 2, 3}:
+                    for encoding in encodings:
+                        many = [plans[encoding, o] for o in (1, 2, 3)]
+                        build = runner.build_many(staged, many, repeats)
+                        groups = [[many[i].order for i in g] for g in cpu_fast.groups(many)]
+                        rows.append(
+                            {
+                                "backend": name,
+                                "size": size,
+                                "channels": args.channels,
+                                "encoding": encoding,
+                                "bits": "+".join(str(p.bits) for p in many),
+                                "order": "1+2+3",
+                                "groups": groups,
+                                "build_ms": build * 1e3,
+                                **{f"{k}_ms": v * 1e3 for k, v in copies.items()},
+                                "ratio": build / copies["copy"],
+                                "upload_ms": 0.0,
+                                "download_ms": 0.0,
+                                "mtexel_per_s": size * size / build / 1e6,
+                                "repeats": repeats,
+                            }
+                        )
+                        print(
+                            f"[bench] {name:13s} {size:5d} {encoding:5s} o1+2+3 {groups}: "
+                            f"{build * 1e3:9.2f} ms  x{build / copies['copy']:.2f}",
+                            file=sys.stderr,
+                            flush=True,
+                        )
             finally:
                 runner.release(staged)
     info = machine_info(runners)
@@ -247,7 +288,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The targets: CPU order 1 <= 2x copy, orders 1+2+3 <= 6x; gl scan >= 10x rd at 2048."""
+    """The targets: CPU order 1 <= 2x copy, orders 1+2+3 <= 6x; gl scan >= 10x rd at 2048.
+
+    ``orders123_ratio`` is the measured ``build_many`` of the three orders where there is one
+    (cpu-fast), else the sum of the three separate builds; ``orders123_separate_ratio`` is
+    always that sum.
+    """
     out: dict[str, Any] = {"cpu": {}, "gl_scan_vs_rd_2048": {}}
     by = {(r["backend"], r["size"], r["encoding"], r["order"]): r for r in rows}
     cpu_names = ("cpu-fast", "cl") if any(r["backend"] == "cl" for r in rows) else ("cpu-fast",)
@@ -256,8 +302,13 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             total = [by.get((backend, size, encoding, o)) for o in (1, 2, 3)]
             entry = {"order1_ratio": r["ratio"], "order1_target_met": r["ratio"] <= 2.0}
             if all(total):
-                ratio = sum(t["build_ms"] for t in total if t) / r["copy_ms"]
+                separate = sum(t["build_ms"] for t in total if t) / r["copy_ms"]
+                many = by.get((backend, size, encoding, "1+2+3"))
+                ratio = many["ratio"] if many else separate
                 entry.update(orders123_ratio=ratio, orders123_target_met=ratio <= 6.0)
+                entry.update(orders123_separate_ratio=separate)
+                if many:
+                    entry.update(orders123_groups=many["groups"])
             out["cpu"][f"{backend}/{size}/{encoding}"] = entry
         if backend == "gl-rd" and size == 2048 and ("gl-scan", size, encoding, order) in by:
             speedup = r["build_ms"] / by["gl-scan", size, encoding, order]["build_ms"]
@@ -280,7 +331,9 @@ def markdown(report: dict[str, Any]) -> str:
         f"{m['wall_s']} s in all.",
         "",
         "Median of repeats, face on the device; `ratio` = build / plain copy of the same float32 "
-        "RGB face on the same device (GL: buffer copy; `copy_cs`: copy compute shader).",
+        "RGB face on the same device (GL: buffer copy; `copy_cs`: copy compute shader). "
+        "cpu-fast order `1+2+3`: one `build_many_into` of the three orders, timed in the same "
+        "run; `sweeps` lists the orders that shared one sweep of the image.",
         "",
         "| backend | size | encoding | order | build ms | copy ms | ratio | Mtexel/s | upload ms "
         "| download ms |",
@@ -288,6 +341,8 @@ def markdown(report: dict[str, Any]) -> str:
     ]
     for r in report["results"]:
         enc = r["encoding"] + (f"{r['bits']}" if r["encoding"] == "wrap" else "")
+        if "groups" in r:
+            enc += " (sweeps " + ", ".join("+".join(map(str, g)) for g in r["groups"]) + ")"
         copy = f"{r['copy_ms']:.2f}" + (f" (cs {r['copy_cs_ms']:.2f})" if "copy_cs_ms" in r else "")
         lines.append(
             f"| {r['backend']} | {r['size']} | {enc} | {r['order']} | {r['build_ms']:.2f} | "
@@ -301,7 +356,11 @@ def markdown(report: dict[str, Any]) -> str:
         text += f"{'met' if e['order1_target_met'] else 'NOT met'})"
         if "orders123_ratio" in e:
             text += f"; orders 1+2+3 = {e['orders123_ratio']:.2f}x copy (target <= 6: "
-            text += f"{'met' if e['orders123_target_met'] else 'NOT met'})"
+            text += f"{'met' if e['orders123_target_met'] else 'NOT met'}"
+            if "orders123_groups" in e:
+                text += "; one build_many call; separate builds sum to "
+                text += f"{e['orders123_separate_ratio']:.2f}x"
+            text += ")"
         lines.append(text)
     for key, e in s["gl_scan_vs_rd_2048"].items():
         lines.append(

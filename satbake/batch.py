@@ -334,6 +334,7 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """
     if threads > 0:
         os.environ["NUMBA_NUM_THREADS"] = str(threads)  # before numba loads in this worker
+        os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))  # cpu backend's table builds
         if "numba" in sys.modules:
             sys.modules["numba"].set_num_threads(threads)
     signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -306,6 +306,23 @@ class CachingBackend:
         self.tables.put(image, table)
         return table
 
+    def build_many(self, image: np.ndarray, plans: Sequence[EncodingPlan]) -> list[SatTable]:
+        """As :meth:`build` per plan; the misses are built together (``backends.build_many``)."""
+        from satbake import backends
+
+        found = [self.tables.get(image, plan) for plan in plans]
+        for table in found:
+            if table is not None:
+                self._cached_from = self._cached_from or table
+        missing = [i for i, table in enumerate(found) if table is None]
+        if missing:
+            built = backends.build_many(self._backend(), image, [plans[i] for i in missing])
+            for i, table in zip(missing, built, strict=True):
+                self.tables.builds += 1
+                self.tables.put(image, table)
+                found[i] = table
+        return [table for table in found if table is not None]
+
     def info(self) -> dict[str, Any]:
         """``{name, device}`` of the backend used, or of the one that built the cached tables."""
         if self._real is not None:

@@ -144,12 +144,25 @@ def _sh_norms(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True)
+def _sh_recurrence(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
+    """``[2, lmax + 1, lmax + 1]``: ``(2l - 1) / (l - m)`` and ``(l + m - 1) / (l - m)``, the
+    factors of ``P_l^m = a z P_(l-1)^m - b P_(l-2)^m`` (multiplications instead of divisions)."""
+    out = np.zeros((2, lmax + 1, lmax + 1))
+    for l in range(lmax + 1):
+        for m in range(l):
+            out[0, l, m] = (2 * l - 1) / (l - m)
+            out[1, l, m] = (l + m - 1) / (l - m)
+    return out
+
+
 @numba.njit(parallel=True, cache=True)
 def _sh_eval_kernel(
     dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
     """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])`` (the basis of :func:`sh_basis`)."""
     norms = _sh_norms(lmax)
+    rec = _sh_recurrence(lmax)
     channels = coeffs.shape[1]
     for q in numba.prange(dirs.shape[0]):
         x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
@@ -170,7 +183,7 @@ def _sh_eval_kernel(
                 if l == m + 1:
                     p_prev, p = p, (2 * m + 1) * z * pmm
                 elif l > m + 1:
-                    p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                    p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
                 base = l * l + l
                 if m == 0:
                     v = norms[l, 0] * p
@@ -191,6 +204,7 @@ def _sh_project_kernel(
 ) -> None:  # pragma: no cover - compiled
     """``partial[b] = sum over block b of Y_lm(d) values`` (summed by the caller)."""
     norms = _sh_norms(lmax)
+    rec = _sh_recurrence(lmax)
     channels = values.shape[1]
     blocks = partial.shape[0]
     count = dirs.shape[0]
@@ -213,7 +227,7 @@ def _sh_project_kernel(
                     if l == m + 1:
                         p_prev, p = p, (2 * m + 1) * z * pmm
                     elif l > m + 1:
-                        p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                        p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
                     base = l * l + l
                     if m == 0:
                         v = norms[l, 0] * p
@@ -237,6 +251,7 @@ def _sh_eval_faces_kernel(
     change sign: ``out[0] = A + B``, ``out[1] = A - B``.
     """
     norms = _sh_norms(lmax)
+    rec = _sh_recurrence(lmax)
     channels = coeffs.shape[1]
     for q in numba.prange(dirs.shape[0]):
         x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
@@ -258,7 +273,7 @@ def _sh_eval_faces_kernel(
                 if l == m + 1:
                     p_prev, p = p, (2 * m + 1) * z * pmm
                 elif l > m + 1:
-                    p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+                    p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
                 base = l * l + l
                 if m == 0:
                     v = norms[l, 0] * p

@@ -70,13 +70,16 @@ def build_tables(
 ) -> dict[tuple[int, int], SatTable]:
     """Every requested order for both faces: {(order, face): table}."""
     tables = {}
-    for order in settings.orders:
-        for face in (0, 1):
-            image = np.ascontiguousarray(faces.data[face])
-            plan = plan_encoding(
-                image, order, settings.encoding, min(max_width, image.shape[0] // order)
-            )
-            tables[order, face] = backend.build(image, plan)
+    for face in (0, 1):
+        image = np.ascontiguousarray(faces.data[face])
+        plans = [
+            plan_encoding(image, order, settings.encoding, min(max_width, image.shape[0] // order))
+            for order in settings.orders
+        ]
+        # One call per face: backends that can fuse orders sharing a quantisation do (cpu).
+        built = backends.build_many(backend, image, plans)
+        for order, table in zip(settings.orders, built, strict=True):
+            tables[order, face] = table
     return tables
 
 

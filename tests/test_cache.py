@@ -45,18 +45,18 @@ def work(monkeypatch):
     from satbake import pipeline
 
     counts = {"load": 0, "build": 0}
-    real_load, real_build = pipeline.load, CPUBackend.build
+    real_load, real_many = pipeline.load, CPUBackend.build_many
 
     def load(*args, **kwargs):
         counts["load"] += 1
         return real_load(*args, **kwargs)
 
-    def build(self, image, plan):
-        counts["build"] += 1
-        return real_build(self, image, plan)
+    def build_many(self, image, plans):  # every CPU build goes here (build = build_many([p]))
+        counts["build"] += len(plans)
+        return real_many(self, image, plans)
 
     monkeypatch.setattr(pipeline, "load", load)
-    monkeypatch.setattr(CPUBackend, "build", build)
+    monkeypatch.setattr(CPUBackend, "build_many", build_many)
     monkeypatch.setitem(backends.REGISTRY, "cpu2", "tests.test_cache:OtherCPU")
     return counts
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import importlib
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -53,6 +53,24 @@ class Backend(Protocol):
     def close(self) -> None:
         """Release the context/queue; the backend is unusable afterwards."""
         ...
+
+
+def build_many(
+    backend: Backend, image: np.ndarray, plans: Sequence[EncodingPlan]
+) -> list[SatTable]:
+    """The tables of several plans of one image, in order.
+
+    A backend may provide ``build_many(image, plans)`` (the CPU backend does: it builds plans
+    that share an input transform, such as the ``paper`` orders 1-3 of a face, in one sweep);
+    otherwise this calls ``build`` once per plan.  Either way the tables are the same.
+    """
+    many = getattr(backend, "build_many", None)
+    if many is not None:
+        tables = list(many(image, plans))
+        if len(tables) != len(plans):
+            raise RuntimeError(f"{backend.name}.build_many returned {len(tables)} tables")
+        return tables
+    return [backend.build(image, plan) for plan in plans]
 
 
 @dataclass(frozen=True)
