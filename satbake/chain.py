@@ -553,6 +553,18 @@ def compute_level(
     return level
 
 
+def cube_level_size(spec: LevelSpec, base: int) -> int:
+    """Cube face size of a level: ``max(N_k / 2, S_0 / 2^k)`` (``S_0`` = ``base``, level 0's).
+
+    ``N_k / 2`` matches the cube's face-centre texel to the level's paraboloid rim texel; the
+    second term makes level k exactly mip k of a ``S_0`` mip chain (glTF's roughness-per-mip
+    layout), so engine files copy the levels instead of upsampling them.
+    """
+    from satbake.cube import cube_size
+
+    return max(cube_size(spec.size), base >> spec.index)
+
+
 @ignore_underflow
 def level_cube(env: Environment, level: Level, size: int, source: Any = None) -> np.ndarray:
     """GL cube faces ``[6, S, S, 3]`` of a level (``satbake.cube``).
@@ -758,7 +770,7 @@ def bake_stage(
                 write_exr(folder / f"{stem}_dp.exr", parts, compression)
                 entries += _entries("chain", f"{stem}_dp.exr", parts, fields)
             if "cube" in layouts:
-                size = cube.cube_size(spec.size)
+                size = cube_level_size(spec, cube.cube_size(faces.size))
                 data = level_cube(env, level, size, source)
                 cfields = {
                     **fields,
