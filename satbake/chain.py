@@ -72,6 +72,9 @@ CHAIN_METHODS = ("face", "sat", "brute", "paper")
 OUTPUT_PADDING = 1
 MIN_LEVEL_SIZE = 16
 LIGHT_BIN_MIN = 128  # lights are merged per texel of a max(N_k, 128) face (centroid kept)
+# wrap words: 64 bits unless a step loses 1e-4 of a channel (sat.plan_encoding); an error
+# <= 1e-4 of the detail term is < 3 % of the chain's 0.3 % error budget (docs/chains.md).
+TABLE_PRECISION = 1e-4
 BRUTE_ROUGHNESS = 0.7  # levels at or above this roughness are brute-forced (a 64^2 residual)
 _MAX_CONE = 0.95 * math.pi  # beta + theta cap of the width mapping
 
@@ -486,7 +489,7 @@ def _detail_sat(
             w_max = max(int(k.floor_width.max()) + 1 for k in kernels if k.order == order)
             w_max = min(w_max, image32.shape[0] // order)
             tb = time.perf_counter()
-            plan: EncodingPlan = plan_encoding(image32, order, encoding, w_max)
+            plan: EncodingPlan = plan_encoding(image32, order, encoding, w_max, TABLE_PRECISION)
             tables[order] = backend.build(image32, plan)
             build_s += time.perf_counter() - tb
         tf = time.perf_counter()
@@ -504,11 +507,26 @@ def _detail_sat(
 
 @ignore_underflow
 def compute_level(
-    env: Environment, spec: LevelSpec, backend: Any = None, encoding: str = "wrap"
+    env: Environment,
+    spec: LevelSpec,
+    backend: Any = None,
+    encoding: str = "wrap",
+    faces_needed: bool = True,
 ) -> Level:
-    """Prefiltered radiance of one level (module docstring)."""
+    """Prefiltered radiance of one level (module docstring).
+
+    ``faces_needed`` False (a cube-only bake): ``sat`` and ``brute`` levels skip what only the
+    dual-paraboloid faces use — the lights at the face texels, and a brute level's faces, which
+    :func:`level_cube` evaluates at the cube texels itself; ``Level.faces`` is then empty.
+    """
     size = spec.size
     info: dict[str, Any] = {"method": spec.method}
+    if not faces_needed and spec.method == "brute":
+        lights = env.lights.binned(max(size, LIGHT_BIN_MIN)) if size < env.size else env.lights
+        info["lights"] = lights.count
+        level = Level(spec, np.zeros((2, 0, 0, 3), np.float32), OUTPUT_PADDING, info)
+        level.rest, level.lights = np.zeros((2, 0, 0, 3)), lights
+        return level
     if spec.method == "face":
         faces = env.faces
         if env.size == size:
@@ -546,8 +564,11 @@ def compute_level(
         for face in (pb.FRONT, pb.BACK):
             rest[face][computed] += detail[face]
     _fill_outside(rest, computed, size)
-    lit = lights_term(lights, dirs, lobe)  # exact at every texel, corners included
-    level = Level(spec, (rest + lit).astype(np.float32), OUTPUT_PADDING, info)
+    if faces_needed:
+        lit = lights_term(lights, dirs, lobe)  # exact at every texel, corners included
+        level = Level(spec, (rest + lit).astype(np.float32), OUTPUT_PADDING, info)
+    else:
+        level = Level(spec, np.zeros((2, 0, 0, 3), np.float32), OUTPUT_PADDING, info)
     level.rest = rest
     level.lights = lights
     return level
@@ -638,13 +659,18 @@ def _paper_level(
 
 
 def build_chain(
-    env: Environment, specs: list[LevelSpec], backend: Any = None, encoding: str = "wrap"
+    env: Environment,
+    specs: list[LevelSpec],
+    backend: Any = None,
+    encoding: str = "wrap",
+    faces_needed: bool = True,
 ) -> list[Level]:
-    """Every level of the chain, with per-level timings in ``Level.info["seconds"]``."""
+    """Every level of the chain, with per-level timings in ``Level.info["seconds"]``
+    (``faces_needed``: :func:`compute_level`)."""
     levels = []
     for spec in specs:
         start = time.perf_counter()
-        level = compute_level(env, spec, backend, encoding)
+        level = compute_level(env, spec, backend, encoding, faces_needed)
         level.info["seconds"] = time.perf_counter() - start
         levels.append(level)
     return levels
@@ -718,6 +744,21 @@ def bake_stage(
 
     Returns (manifest file entries, timings in seconds, extra manifest information).
     """
+    from satbake.writers import background_writes
+
+    with background_writes() as write:
+        return _bake_stage(folder, faces, settings, backend, attributes, source, write)
+
+
+def _bake_stage(
+    folder: Any,
+    faces: Any,
+    settings: Any,
+    backend: Any,
+    attributes: dict[str, Any],
+    source: Any,
+    write: Any,
+) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     from pathlib import Path
 
     from satbake import cube
@@ -746,7 +787,9 @@ def bake_stage(
         specs = plan_levels(
             settings.lobe, rough, faces.size, chain_method=getattr(settings, "chain_method", "auto")
         )
-        levels = build_chain(env, specs, backend, settings.encoding)
+        levels = build_chain(
+            env, specs, backend, settings.encoding, faces_needed="dual-paraboloid" in layouts
+        )
         timings["chain"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         extra["chain"] = []
@@ -767,7 +810,7 @@ def bake_stage(
             stem = f"chain_{spec.lobe.kind}_{spec.index:02d}"
             if "dual-paraboloid" in layouts:
                 parts = _dp_parts(level.faces, {**attributes, **fields})
-                write_exr(folder / f"{stem}_dp.exr", parts, compression)
+                write(write_exr, folder / f"{stem}_dp.exr", parts, compression)
                 entries += _entries("chain", f"{stem}_dp.exr", parts, fields)
             if "cube" in layouts:
                 size = cube_level_size(spec, cube.cube_size(faces.size))
@@ -780,7 +823,7 @@ def bake_stage(
                     "convention": "GL cube-map addressing (OpenGL 4.6 table 8.19)",
                 }
                 parts = _cube_parts(data, {**attributes, **cfields})
-                write_exr(folder / f"{stem}_cube.exr", parts, compression)
+                write(write_exr, folder / f"{stem}_cube.exr", parts, compression)
                 entries += _entries("chain", f"{stem}_cube.exr", parts, cfields)
         timings["chain_write"] = time.perf_counter() - t0
     if "irradiance" in outputs:
@@ -798,14 +841,14 @@ def bake_stage(
                 "padding": OUTPUT_PADDING,
             }
             parts = _dp_parts(data, {**attributes, **dfields})
-            write_exr(folder / "irradiance_dp.exr", parts, compression)
+            write(write_exr, folder / "irradiance_dp.exr", parts, compression)
             entries += _entries("irradiance", "irradiance_dp.exr", parts, dfields)
         if "cube" in layouts:
             size = cube.cube_size(IRRADIANCE_SIZE)
             data = irradiance(env, cube.texel_directions(size), method, backend, settings.encoding)
             cfields = {**fields, "layout": "cube", "size": size, "padding": 0}
             parts = _cube_parts(data, {**attributes, **cfields})
-            write_exr(folder / "irradiance_cube.exr", parts, compression)
+            write(write_exr, folder / "irradiance_cube.exr", parts, compression)
             entries += _entries("irradiance", "irradiance_cube.exr", parts, cfields)
         timings["irradiance"] = time.perf_counter() - t0
     if "sh" in outputs:

@@ -527,11 +527,12 @@ def decompose(
     faces: Faces, threshold: float = 8.0, max_lights: int = 1024, lmax: int = DETAIL_SH_ORDER
 ) -> Environment:
     """Split ``faces`` into lights, residual and the residual's SH (module docstring)."""
-    data = np.asarray(faces.data, dtype=np.float64)
+    data = np.ascontiguousarray(faces.data)
     disc = pb.disc_solid_angles(faces.size, faces.padding)
-    lum = data @ LUMA
-    mean = np.einsum("fjic,ji->c", data, disc) / (4.0 * math.pi)
-    mean_lum = float(mean @ LUMA)
+    luma = np.asarray(LUMA, dtype=np.float64)
+    lum = np.empty(data.shape[:3])
+    mean = _luminance_and_mean(data, disc, luma, lum) / (4.0 * math.pi)
+    mean_lum = float(mean @ luma)
     inside = np.broadcast_to(disc > 0.0, lum.shape)
     disc_lum = lum[inside]
     cap = threshold * max(mean_lum, 1e-30)
@@ -539,14 +540,14 @@ def decompose(
         cap = max(
             cap, float(np.partition(disc_lum, disc_lum.size - max_lights - 1)[-max_lights - 1])
         )
-    scale = np.where(lum > cap, cap / np.maximum(lum, 1e-300), 1.0)
-    residual = data * scale[..., None]
-    excess = data - residual
+    residual = np.empty(data.shape)
+    _cap_residual(data, lum, cap, residual)
     _, _, dirs = face_grid(faces.size, faces.padding)
     bright = inside & (lum > cap)
+    excess = data[bright].astype(np.float64) - residual[bright]
     lights = Lights(
         np.ascontiguousarray(dirs[bright]),
-        np.ascontiguousarray(excess[bright] * np.broadcast_to(disc, lum.shape)[bright][:, None]),
+        np.ascontiguousarray(excess * np.broadcast_to(disc, lum.shape)[bright][:, None]),
     )
     # SH of the residual from a 128-texel downsample (the SH of a 128^2 face is exact to l = 8
     # well below the decomposition's needs: any error just moves signal between SH and detail).
@@ -563,6 +564,37 @@ def decompose(
     sh = sh_project(low_dirs, omega, low - res_mean, lmax)
     sh[0] = res_mean * math.sqrt(4.0 * math.pi)
     return Environment(faces, residual, lights, cap, sh, mean)
+
+
+@numba.njit(cache=True)
+def _luminance_and_mean(data, disc, luma, lum):  # pragma: no cover - compiled
+    """lum[f, j, i] = luma . F (float64); returns sum_(f,j,i) F disc[j, i] ``[C]``."""
+    faces, m, _, channels = data.shape
+    total = np.zeros(channels)
+    for f in range(faces):
+        for j in range(m):
+            for i in range(m):
+                w = disc[j, i]
+                acc = 0.0
+                for c in range(channels):
+                    v = float(data[f, j, i, c])
+                    acc += v * luma[c]
+                    total[c] += v * w
+                lum[f, j, i] = acc
+    return total
+
+
+@numba.njit(cache=True)
+def _cap_residual(data, lum, cap, residual):  # pragma: no cover - compiled
+    """residual = F min(1, cap / lum) (float64): each texel keeps its chroma."""
+    faces, m, _, channels = data.shape
+    for f in range(faces):
+        for j in range(m):
+            for i in range(m):
+                level = lum[f, j, i]
+                scale = cap / max(level, 1e-300) if level > cap else 1.0
+                for c in range(channels):
+                    residual[f, j, i, c] = float(data[f, j, i, c]) * scale
 
 
 @numba.njit(parallel=True, cache=True)

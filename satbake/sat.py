@@ -147,13 +147,19 @@ def _peak_kernel_weight(order: int, width: int) -> float:
 
 
 def plan_encoding(
-    image: np.ndarray, order: int, encoding: str = DEFAULT_ENCODING, max_width: int | None = None
+    image: np.ndarray,
+    order: int,
+    encoding: str = DEFAULT_ENCODING,
+    max_width: int | None = None,
+    precision: float | None = None,
 ) -> EncodingPlan:
     """Choose offsets (and for ``wrap`` the quantisation step) for a table of ``image``.
 
     ``max_width`` is the widest kernel the table will be read with; ``wrap`` sizes its step so that
     no filter of width <= max_width overflows (sat-math.md section 3.3).  Default: the widest
-    kernel that fits the image, ``M // order``.
+    kernel that fits the image, ``M // order``.  ``precision``: the fraction of each channel's
+    scale a ``wrap`` step's half may reach before 128-bit words are used (default
+    :data:`PRECISION_RELATIVE`; see :func:`_needs_128_bits`).
     """
     if encoding not in ENCODINGS:
         raise ValueError(f"unknown SAT encoding {encoding!r}; expected one of {ENCODINGS}")
@@ -173,7 +179,8 @@ def plan_encoding(
             encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max
         )
     plan = _plan_wrap(data, mean, order, w_max, 64)
-    if _needs_128_bits(image, data, plan):
+    relative = PRECISION_RELATIVE if precision is None else float(precision)
+    if _needs_128_bits(image, data, plan, relative):
         return _plan_wrap(data, mean, order, w_max, 128)
     return plan
 
@@ -186,7 +193,9 @@ scale: the darkest ``PRECISION_WIDTH`` box mean of a non-negative channel (a 10x
 1e-5 relative target at widths >= 5), the peak magnitude of a signed one."""
 
 
-def _needs_128_bits(image: np.ndarray, data: np.ndarray, plan: EncodingPlan) -> bool:
+def _needs_128_bits(
+    image: np.ndarray, data: np.ndarray, plan: EncodingPlan, relative: float = PRECISION_RELATIVE
+) -> bool:
     """The precision rule (docs/encodings.md): 64-bit words unless their step loses
     ``PRECISION_RELATIVE`` of some channel's scale.  A non-negative channel's scale is its darkest
     ``PRECISION_WIDTH`` box mean (relative error of every filter result of width >= 5; the darkest
@@ -200,15 +209,13 @@ def _needs_128_bits(image: np.ndarray, data: np.ndarray, plan: EncodingPlan) -> 
     lowest = data.min(axis=0)
     peak = np.abs(data).max(axis=0)
     signed = lowest < 0.0
-    if np.any(signed & (half > PRECISION_RELATIVE * peak)):
+    if np.any(signed & (half > relative * peak)):
         return True
-    candidates = ~signed & (peak > 0.0) & (half > PRECISION_RELATIVE * lowest)
+    candidates = ~signed & (peak > 0.0) & (half > relative * lowest)
     if not np.any(candidates):
         return False
     darkest = _darkest_box(np.asarray(image, dtype=np.float64)[..., candidates], PRECISION_WIDTH)
-    return bool(
-        np.any((darkest > 0.0) & (plan.step[candidates] / 2.0 > PRECISION_RELATIVE * darkest))
-    )
+    return bool(np.any((darkest > 0.0) & (plan.step[candidates] / 2.0 > relative * darkest)))
 
 
 def _darkest_box(image: np.ndarray, width: int) -> np.ndarray:
@@ -233,10 +240,12 @@ def _plan_wrap(
     kmax = _peak_kernel_weight(order, w_max)
     count = data.shape[0]
     steps, offsets_q = [], []
+    columns = np.ascontiguousarray(data.T)  # contiguous per-channel reductions
     for c in range(data.shape[1]):
-        col = data[:, c]
-        spread = float(np.max(np.abs(col - mean[c]))) if count else 0.0
-        total = float(np.sum(np.abs(col - mean[c])))
+        col = columns[c]
+        deviation = np.abs(col - mean[c])
+        spread = float(np.max(deviation)) if count else 0.0
+        total = float(np.sum(deviation))
         # A-priori bound on |sum K (x) K g| (sat-math.md 3.3), in image units.
         bound = min(spread * float(w_max) ** (2 * order), total * kmax * kmax)
         bound = max(bound, 2.0**-100)
@@ -247,8 +256,8 @@ def _plan_wrap(
         while True:
             step = 2.0**e
             m_q = int(np.rint(mean[c] / step))
-            q = np.rint(col / step) - m_q
-            q_max, q_sum = float(np.max(np.abs(q))), float(np.sum(np.abs(q)))
+            q = np.abs(np.rint(col / step) - m_q)
+            q_max, q_sum = float(np.max(q)), float(np.sum(q))
             r_bound = min(q_max * float(w_max) ** (2 * order), q_sum * kmax * kmax)
             if r_bound < 2.0 ** (bits - 2) and q_max < 2.0**62:
                 break

@@ -16,7 +16,8 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,28 @@ def _channels(data: np.ndarray) -> dict[str, np.ndarray]:
             for k in range(data.shape[3])
         }
     return {"RGB": np.ascontiguousarray(data)}
+
+
+@contextmanager
+def background_writes() -> Iterator[Callable[..., None]]:
+    """``write(fn, *args)``: run ``fn(*args)`` (a file write) on one background thread, in order.
+
+    OpenEXR's encoder releases the GIL, so compressing one level overlaps computing the next.
+    Leaving the block waits for every write; the first that failed is then raised.  The arrays
+    handed over must not be modified afterwards.
+    """
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="satbake-write")
+    futures: list[Future[Any]] = []
+
+    def write(fn: Callable[..., Any], *args: Any) -> None:
+        futures.append(pool.submit(fn, *args))
+
+    try:
+        yield write
+    finally:
+        pool.shutdown(wait=True)
+    for future in futures:
+        future.result()
 
 
 def write_exr(

@@ -225,6 +225,22 @@ def test_energy_per_level_is_conserved(cpu):
         assert np.all(np.abs(ratio - 1) < 0.01), (level.spec.roughness, ratio)
 
 
+def test_cube_only_chains_skip_face_work_but_not_its_result(cpu):
+    """Without dual-paraboloid outputs the levels skip the face lights and brute faces; the cube
+    levels are the same arrays bit for bit (the same code computes them either way)."""
+    faces = faces_of(sky_probe(), 64, 10)
+    env = decompose(faces)
+    specs = plan_levels("ggx", roughness_levels(6), 64)
+    full = build_chain(env, specs, cpu)
+    lean = build_chain(env, specs, cpu, faces_needed=False)
+    assert {lv.spec.method for lv in lean} == {"face", "sat", "brute"}
+    for a, b in zip(full, lean, strict=True):
+        size = cube.cube_size(a.size)
+        assert np.array_equal(level_cube(env, a, size), level_cube(env, b, size)), a.spec
+        if a.spec.method != "face":
+            assert b.faces.size == 0
+
+
 def _point_light_probe() -> SyntheticProbe:
     """Black sky with one bright texel near the +Y pole, lifted off zero (a 1e-3 floor)."""
     img = np.full((64, 128, 3), 1e-3)
