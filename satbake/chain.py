@@ -75,6 +75,7 @@ LIGHT_BIN_MIN = 128  # lights are merged per texel of a max(N_k, 128) face (cent
 # wrap words: 64 bits unless a step loses 1e-4 of a channel (sat.plan_encoding); an error
 # <= 1e-4 of the detail term is < 3 % of the chain's 0.3 % error budget (docs/chains.md).
 TABLE_PRECISION = 1e-4
+MIN_SAT_LEVEL_SIZE = 64  # plan_levels: the floor of a sat level's face size
 BRUTE_ROUGHNESS = 0.7  # levels at or above this roughness are brute-forced (a 64^2 residual)
 _MAX_CONE = 0.95 * math.pi  # beta + theta cap of the width mapping
 
@@ -94,11 +95,15 @@ def roughness_levels(
     return values
 
 
-def level_size(lobe: Lobe, base_size: int) -> int:
-    """``N_k``: ``base_size / 2^m``, the smallest with ``4 / N_k <= theta_50 / 4``, >= 16."""
+QUALITY_TEXELS = {"default": 4, "draft": 2}  # face-centre texels across a lobe's median radius
+
+
+def level_size(lobe: Lobe, base_size: int, texels: int = 4) -> int:
+    """``N_k``: ``base_size / 2^m``, the smallest with ``4 / N_k <= theta_50 / texels``, >= 16
+    (``4 / N`` radians: a face-centre texel)."""
     if lobe.is_delta:
         return base_size
-    target = 16.0 / max(lobe.cone(0.5), 1e-9)
+    target = 4.0 * texels / max(lobe.cone(0.5), 1e-9)
     size = base_size
     while size % 2 == 0 and size // 2 >= max(target, MIN_LEVEL_SIZE):
         size //= 2
@@ -125,18 +130,27 @@ def plan_levels(
     base_size: int,
     brute_roughness: float = BRUTE_ROUGHNESS,
     chain_method: str = "auto",
+    quality: str = "default",
 ) -> list[LevelSpec]:
     """One :class:`LevelSpec` per roughness (sizes non-increasing along the chain).
 
     ``chain_method`` ``auto``: ``face`` / ``sat`` / ``brute`` by roughness; ``paper``: every
     filtered level by the paper's single variance-matched tent (kept as the baseline).
+    ``quality``: :data:`QUALITY_TEXELS`.  ``sat`` levels are at least
+    :data:`MIN_SAT_LEVEL_SIZE` texels (or the base size): their smooth + detail part is
+    interpolated to the cube texels, and at 32 texels (7 degrees) that interpolation dominated
+    the r = 0.6 error (0.3-0.6 % against 0.1-0.2 % at 64, bench/time_vs_error.py probes).
     """
+    texels = QUALITY_TEXELS[quality]
     specs = []
     previous = base_size
     for k, r in enumerate(roughness):
         lobe = Lobe(lobe_kind, r)
-        size = min(previous, level_size(lobe, base_size))
+        size = min(previous, level_size(lobe, base_size, texels))
         method = "face" if lobe.is_delta else ("brute" if r >= brute_roughness else "sat")
+        if method == "sat":
+            while size < MIN_SAT_LEVEL_SIZE and 2 * size <= min(previous, base_size):
+                size *= 2
         if chain_method == "paper" and not lobe.is_delta:
             method = "paper"
         specs.append(LevelSpec(k, lobe, size, method))
@@ -785,7 +799,11 @@ def _bake_stage(
         t0 = time.perf_counter()
         rough = roughness_levels(settings.levels, settings.roughness)
         specs = plan_levels(
-            settings.lobe, rough, faces.size, chain_method=getattr(settings, "chain_method", "auto")
+            settings.lobe,
+            rough,
+            faces.size,
+            chain_method=getattr(settings, "chain_method", "auto"),
+            quality=getattr(settings, "quality", "default"),
         )
         levels = build_chain(
             env, specs, backend, settings.encoding, faces_needed="dual-paraboloid" in layouts

@@ -27,6 +27,7 @@ CHAIN_LOBES = ("ggx", "phong")  # satbake.lobes (docs/chains.md)
 CHAIN_LAYOUTS = ("dual-paraboloid", "cube")  # satbake.chain.LAYOUTS
 DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")  # satbake.diffuse.DIFFUSE_METHODS
 CHAIN_METHODS = ("auto", "paper")  # satbake.chain.plan_levels
+QUALITIES = ("default", "draft")  # satbake.chain.QUALITY_TEXELS: texels across a lobe's median
 EXR_COMPRESSIONS = ("none", "zip", "zips", "piz", "rle", "b44", "dwaa", "dwab", "pxr24", "zstd")
 
 
@@ -69,6 +70,7 @@ class Settings:
     roughness: tuple[float, ...] | None = None
     chain_layouts: tuple[str, ...] = CHAIN_LAYOUTS
     chain_method: str = "auto"
+    quality: str = "default"
     diffuse_method: str = "brute"
     light_threshold: float = 8.0
     # Outputs
@@ -123,6 +125,10 @@ class Settings:
                 f"unknown chain layouts {sorted(unknown)}; expected {CHAIN_LAYOUTS}"
             )
         object.__setattr__(self, "chain_layouts", tuple(self.chain_layouts))
+        if self.quality not in QUALITIES:
+            raise SettingsError(
+                f"quality must be one of {', '.join(QUALITIES)}, not {self.quality!r}"
+            )
         if self.chain_method not in CHAIN_METHODS:
             raise SettingsError(
                 f"chain_method must be one of {', '.join(CHAIN_METHODS)}, not {self.chain_method!r}"

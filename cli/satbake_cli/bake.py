@@ -65,6 +65,7 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
         EXR_COMPRESSIONS,
         PIXEL_TYPES,
         PREVIEW_FORMATS,
+        QUALITIES,
     )
 
     read = p.add_argument_group("reading the probe")
@@ -115,6 +116,12 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
         "--chain-method",
         choices=CHAIN_METHODS,
         help="auto (fitted SAT mixtures; default) or paper (one tent per texel)",
+    )
+    chains.add_argument(
+        "--quality",
+        choices=QUALITIES,
+        help="default (4 texels across each lobe's median radius) or draft (2: the r <= 0.3 "
+        "levels 4x cheaper, about 1.5x the error; docs/chains.md)",
     )
     chains.add_argument(
         "--diffuse-method", choices=DIFFUSE_METHODS, help="irradiance method (default brute)"

@@ -56,6 +56,12 @@ def _current(method: F) -> F:
 
 
 SCAN_SHAPES = {"gpu": GPU_SCAN, "software": SOFTWARE_SCAN}
+# Software profile: values per SSBO access (SAT_PACK, gl/include/sat_pack.glsl) by SAT_TYPE, the
+# largest dividing lanes = M * C is used; and the column scan's lanes per invocation.  llvmpipe
+# loops over the SIMD lanes at every SSBO access of a non-uniform address, so each vec4 access
+# costs about what a scalar one does.  GPUs: one value per access, SOFTWARE_SCAN.col_lanes.
+SOFTWARE_PACKS = {0: 4, 1: 4, 2: 2}
+SOFTWARE_COL_VALUES = 64
 
 
 @dataclass
@@ -302,7 +308,8 @@ class GLBackend:
             scratch.append(buffer(chunks * lanes * vt.nbytes))
         carries = [scratch[0][1], scratch[1][1]]
         partial = scratch[2][1] if chunks > 1 else None
-        base = {"SAT_TYPE": vt.code, "CHANNELS": c}
+        pack = self._pack(vt, lanes)
+        base = {"SAT_TYPE": vt.code, "CHANNELS": c, "SAT_PACK": pack}
         sh = self.shape
         try:
             for k in range(plan.order):
@@ -313,6 +320,7 @@ class GLBackend:
                     ROW_MODE=sh.row_mode,
                     ROW_THREADS=sh.row_threads,
                     ROW_ITEMS=sh.row_items,
+                    ROW_GROUP=math.lcm(c, pack),
                     **({"SAT_FROM_IMAGE": 1} if from_image else {}),
                 )
                 if from_image:
@@ -320,8 +328,10 @@ class GLBackend:
                 _set(rows, "u_size", m)
                 for band in bands:
                     if from_image:
-                        _set(rows, "u_image_base", self._bind(staged.obj, 0, band, lanes * 4, 4))
-                    _set(rows, "u_table_base", self._bind(table, 1, band, row_bytes, vt.nbytes))
+                        image_base = self._bind(staged.obj, 0, band, lanes * 4, 4 * pack)
+                        _set(rows, "u_image_base", image_base)
+                    table_base = self._bind(table, 1, band, row_bytes, vt.nbytes * pack)
+                    _set(rows, "u_table_base", table_base)
                     _set(rows, "u_rows", band.rows)
                     groups = band.rows if sh.row_mode == 0 else -(-band.rows // sh.row_threads)
                     self._run(rows, groups)
@@ -329,7 +339,7 @@ class GLBackend:
                 for index, band in enumerate(bands):
                     carry_in, carry_out = carries[index % 2], carries[1 - index % 2]
                     self._columns(
-                        table, band, vt, lanes, chunk_rows, partial, base, carry_in, carry_out
+                        table, band, vt, lanes, pack, chunk_rows, partial, base, carry_in, carry_out
                     )
         finally:
             for key, buf in scratch:
@@ -343,23 +353,28 @@ class GLBackend:
         band: _Band,
         vt: kernels.ValueType,
         lanes: int,
+        pack: int,
         chunk_rows: int,
         partial: Any,
         base: dict[str, int],
         carry_in: Any,
         carry_out: Any,
     ) -> None:
+        """Column passes of one band; a lane of the kernel is one pack of ``pack`` values."""
         row_bytes = lanes * vt.nbytes
+        packs = lanes // pack
+        elem_bytes = vt.nbytes * pack
         chunks = -(-band.rows // chunk_rows)
         sh = self.shape
-        groups = -(-lanes // (sh.col_threads * sh.col_lanes))
-        base = {**base, "COL_THREADS": sh.col_threads, "COL_LANES": sh.col_lanes}
-        uniforms = {"u_lanes": lanes, "u_rows": band.rows, "u_chunk_rows": chunk_rows}
+        col_lanes = sh.col_lanes if self.profile == "gpu" else SOFTWARE_COL_VALUES // pack
+        groups = -(-packs // (sh.col_threads * col_lanes))
+        base = {**base, "COL_THREADS": sh.col_threads, "COL_LANES": col_lanes}
+        uniforms = {"u_lanes": packs, "u_rows": band.rows, "u_chunk_rows": chunk_rows}
         uniforms["u_chunks"] = chunks
         if chunks > 1:
             reduce = self._program("sat_cols.comp", base, COLS_PASS=1)
             _set_all(reduce, uniforms)
-            _set(reduce, "u_table_base", self._bind(table, 1, band, row_bytes, vt.nbytes))
+            _set(reduce, "u_table_base", self._bind(table, 1, band, row_bytes, elem_bytes))
             partial.bind_to_storage_buffer(2)
             self._run(reduce, groups, chunks)
             carry = self._program("sat_cols.comp", base, COLS_PASS=2)
@@ -369,10 +384,17 @@ class GLBackend:
             self._run(carry, groups)
         scan = self._program("sat_cols.comp", base, COLS_PASS=3)
         _set_all(scan, uniforms)
-        _set(scan, "u_table_base", self._bind(table, 1, band, row_bytes, vt.nbytes))
+        _set(scan, "u_table_base", self._bind(table, 1, band, row_bytes, elem_bytes))
         (partial if chunks > 1 else carry_in).bind_to_storage_buffer(2)
         carry_out.bind_to_storage_buffer(4)
         self._run(scan, groups, chunks)
+
+    def _pack(self, vt: kernels.ValueType, lanes: int) -> int:
+        """Values per SSBO access: 1 on GPUs; else the largest allowed one dividing ``lanes``."""
+        if self.profile == "gpu":
+            return 1
+        top = SOFTWARE_PACKS[vt.code]
+        return next(p for p in (4, 2, 1) if p <= top and lanes % p == 0)
 
     def _chunk_rows(self, rows: int, lanes: int) -> int:
         if self.chunk_rows is not None:
