@@ -57,7 +57,12 @@ SEED = 20261213
 TARGET_SPEEDUP = 100.0
 TARGET_COLD_S = 1.2
 FLOOR_DIRECTIONS = 256
-QUALITIES = {"default": [], "paper": ["--chain-method", "paper"]}
+QUALITIES = {
+    "default": [],
+    "draft": ["--quality", "draft"],
+    "paper": ["--chain-method", "paper"],
+}
+QUALITY_MARKERS = {"default": "o", "draft": "^", "paper": "s"}
 BACKEND_COLOURS = {"auto": "tab:green", "gl": "tab:blue", "cl": "tab:purple", "cpu": "tab:brown"}
 
 
@@ -112,10 +117,11 @@ def grid_for(args: argparse.Namespace) -> Grid:
         # other backends and the paper's quality at 256 only (the 15-minute budget).
         variants = [
             Variant("auto", "default", cubes, True),
+            Variant("auto", "draft", cubes, True),
+            Variant("cpu", "default", (512,), True),
             Variant("auto", "paper", (256,), False),
             Variant("gl", "default", (256,), False),
             Variant("cl", "default", (256,), False),
-            Variant("cpu", "default", (256,), False),
         ]
     return Grid(probes, cubes, (64, 256, 1024), variants, 1024, 8, not args.no_peers)
 
@@ -666,20 +672,29 @@ def _devices() -> dict[str, Any]:
 # Targets, table, plots.
 
 
-def primary(report: dict[str, Any]) -> Variant | None:
-    for v in report["config"]["variants"]:
-        if v["batch"]:
-            return Variant(v["backend"], v["quality"], tuple(v["cubes"]), True)
-    return None
+def batch_variants(report: dict[str, Any]) -> list[Variant]:
+    """The satbake configurations timed in batch mode (the targets are stated for each)."""
+    return [
+        Variant(v["backend"], v["quality"], tuple(v["cubes"]), True)
+        for v in report["config"]["variants"]
+        if v["batch"]
+    ]
 
 
 def summarise(report: dict[str, Any]) -> dict[str, Any]:
+    """The targets per batch-timed configuration: ``{"configs": [summarise_one(...)]}``; the
+    first (the machine's default backend at the default quality) is also ``primary``."""
+    configs = [summarise_one(report, v) for v in batch_variants(report)]
+    out: dict[str, Any] = {"configs": configs}
+    if configs:
+        out.update(configs[0])
+    return out
+
+
+def summarise_one(report: dict[str, Any], main: Variant) -> dict[str, Any]:
     """Pareto dominance, the 100x batch speed-up and the 1.2 s cold time, per probe."""
     rows = report["results"]
-    main = primary(report)
-    out: dict[str, Any] = {"per_probe": [], "primary": main.name if main else None}
-    if main is None:
-        return out
+    out: dict[str, Any] = {"per_probe": [], "primary": main.name}
     for probe in report["config"]["probes"]:
         for cube in report["config"]["cubes"]:
             ours = [
@@ -826,8 +841,16 @@ def _batch(e: dict[str, Any]) -> str:
 
 
 def target_lines(report: dict[str, Any]) -> list[str]:
-    s = report["summary"]
-    out = [f"Primary satbake configuration: `{s['primary']}` (batch timing where measured)."]
+    out: list[str] = []
+    for s in report["summary"].get("configs", [report["summary"]]):
+        if out:
+            out.append("")
+        out += _target_lines_one(report, s)
+    return out
+
+
+def _target_lines_one(report: dict[str, Any], s: dict[str, Any]) -> list[str]:
+    out = [f"satbake configuration `{s['primary']}` (batch timing where measured):"]
     for e in s["per_probe"]:
         if not e["vs_peers"]:
             out.append(
@@ -901,7 +924,7 @@ def plots(report: dict[str, Any], out: Path) -> list[Path]:
                 points = []
                 for r in (x for x in sel if x["tool"] == "satbake"):
                     colour = BACKEND_COLOURS.get(r["backend"], "k")
-                    marker = "s" if r["quality"] == "paper" else "o"
+                    marker = QUALITY_MARKERS.get(r["quality"], "o")
                     ax.plot(
                         r["seconds"],
                         r[stat] * 100,
