@@ -239,7 +239,7 @@ def _engine_outputs(
 ) -> dict[str, Any]:
     """KTX2 / DDS cubes, BRDF LUT, previews (satbake.runtime) and the runtime shader
     (satbake.shader) from what the bake wrote; appends their entries to ``files``."""
-    from satbake.runtime import write_engine_outputs
+    from satbake.engine_outputs import write_engine_outputs
 
     entries, stage_timings, skipped, extra = write_engine_outputs(folder, config, files)
     files += entries

@@ -17,8 +17,8 @@ import png
 import pytest
 
 import satbake
+from satbake import engine_outputs
 from satbake import projections as proj
-from satbake import runtime
 from satbake.cube import CUBE_FACE_NAMES
 from satbake.manifest import read_manifest
 from satbake.settings import Settings
@@ -155,7 +155,9 @@ def test_brdf_lut_files(tmp_path):
     manifest = read_manifest(folder)
     entries = {e["format"]: e for e in manifest["files"] if e["role"] == "brdf_lut"}
     size = bakes.SETTINGS["sunrise"]["brdf_lut_size"]
-    lut, _ = runtime.cached_brdf_lut(size, bakes.SETTINGS["sunrise"]["brdf_lut_samples"], "gltf")
+    lut, _ = engine_outputs.cached_brdf_lut(
+        size, bakes.SETTINGS["sunrise"]["brdf_lut_samples"], "gltf"
+    )
     with OpenEXR.File(str(folder / entries["exr"]["path"]), separate_channels=True) as exr:
         channels = exr.parts[0].channels
         assert set(channels) == {"R", "G"}
@@ -171,9 +173,9 @@ def test_brdf_lut_files(tmp_path):
 def test_brdf_lut_is_computed_once_per_parameters(tmp_path, monkeypatch):
     """The LUT depends on nothing but (variant, size, samples): the second bake loads it."""
     monkeypatch.setenv("SATBAKE_LUT_CACHE", str(tmp_path / "cache"))
-    first, cached = runtime.cached_brdf_lut(8, 64, "multiscatter")
+    first, cached = engine_outputs.cached_brdf_lut(8, 64, "multiscatter")
     assert not cached
-    second, cached = runtime.cached_brdf_lut(8, 64, "multiscatter")
+    second, cached = engine_outputs.cached_brdf_lut(8, 64, "multiscatter")
     assert cached and np.array_equal(first, second)
     assert len(list((tmp_path / "cache").iterdir())) == 1
 
