@@ -68,6 +68,21 @@ def gl_basis() -> np.ndarray:
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def texel_sample(
+    basis: np.ndarray, f: int, i: int, j: int, a: int, b: int, sub: int, size: int
+) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
+    """Sub-sample (a, b) of ``sub x sub`` in texel (i, j) of GL face ``f``: the unit direction
+    and its weight, the solid angle per unit face area ``(1 + sc^2 + tc^2)^(-3/2)``."""
+    tc = 2.0 * (j + (b + 0.5) / sub) / size - 1.0
+    sc = 2.0 * (i + (a + 0.5) / sub) / size - 1.0
+    x = basis[f, 0, 0] + sc * basis[f, 1, 0] + tc * basis[f, 2, 0]
+    y = basis[f, 0, 1] + sc * basis[f, 1, 1] + tc * basis[f, 2, 1]
+    z = basis[f, 0, 2] + sc * basis[f, 1, 2] + tc * basis[f, 2, 2]
+    norm = math.sqrt(x * x + y * y + z * z)
+    return x / norm, y / norm, z / norm, 1.0 / (norm * norm * norm)
+
+
 @numba.njit(parallel=True, cache=True)
 def _resample(
     faces: np.ndarray, padding: int, size: int, sub: int, basis: np.ndarray, out: np.ndarray
@@ -82,17 +97,8 @@ def _resample(
             acc = np.zeros(channels)
             total = 0.0
             for oy in range(sub):
-                tc = 2.0 * (j + (oy + 0.5) / sub) / size - 1.0
                 for ox in range(sub):
-                    sc = 2.0 * (i + (ox + 0.5) / sub) / size - 1.0
-                    x = basis[f, 0, 0] + sc * basis[f, 1, 0] + tc * basis[f, 2, 0]
-                    y = basis[f, 0, 1] + sc * basis[f, 1, 1] + tc * basis[f, 2, 1]
-                    z = basis[f, 0, 2] + sc * basis[f, 1, 2] + tc * basis[f, 2, 2]
-                    norm = math.sqrt(x * x + y * y + z * z)
-                    weight = 1.0 / (norm * norm * norm)  # solid angle per unit face area
-                    x /= norm
-                    y /= norm
-                    z /= norm
+                    x, y, z, weight = texel_sample(basis, f, i, j, ox, oy, sub, size)
                     g = 0 if y >= 0.0 else 1
                     den = 1.0 + abs(y)
                     px = min(max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)

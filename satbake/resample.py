@@ -27,7 +27,7 @@ from typing import Any, TypeGuard
 import numba
 import numpy as np
 
-from satbake.cube import gl_basis
+from satbake.cube import gl_basis, texel_sample
 from satbake.paraboloid import coordinates
 from satbake.probe import Probe
 
@@ -142,15 +142,9 @@ def _cube_kernel(pixels, rot, basis, size, k, out):
             acc[:] = 0.0
             total = 0.0
             for b in range(k):
-                v = 2.0 * (j + (b + 0.5) / k) / size - 1.0
                 for a in range(k):
-                    u = 2.0 * (i + (a + 0.5) / k) / size - 1.0
-                    vx = basis[face, 0, 0] + u * basis[face, 1, 0] + v * basis[face, 2, 0]
-                    vy = basis[face, 0, 1] + u * basis[face, 1, 1] + v * basis[face, 2, 1]
-                    vz = basis[face, 0, 2] + u * basis[face, 1, 2] + v * basis[face, 2, 2]
-                    norm = math.sqrt(vx * vx + vy * vy + vz * vz)
-                    weight = (1.0 + u * u + v * v) ** -1.5
-                    _equirect_read(pixels, rot, vx / norm, vy / norm, vz / norm, acc, weight)
+                    dx, dy, dz, weight = texel_sample(basis, face, i, j, a, b, k, size)
+                    _equirect_read(pixels, rot, dx, dy, dz, acc, weight)
                     total += weight
             for ch in range(3):
                 out[face, j, i, ch] = acc[ch] / total
