@@ -1,7 +1,8 @@
 // sat_cols.comp: inclusive prefix sum down every column (y) of a summed-area table, in place,
 // one band of rows at a time.  Host: satbake/backends/gl.py (GLBackend, "scan").
 //
-// A "lane" is one (column, channel) pair: lanes = M * CHANNELS, adjacent in memory.  Each
+// A "lane" here is one pack of SAT_PACK adjacent (column, channel) values (include/sat_pack.glsl;
+// one value on GPUs): lanes = M * CHANNELS / SAT_PACK, adjacent in memory.  Each
 // invocation owns COL_LANES lanes strided by COL_THREADS (lane = group * COL_THREADS *
 // COL_LANES + i * COL_THREADS + local id), so at every step the invocations of a group touch
 // consecutive addresses (coalesced on GPUs; whole SIMD vectors on llvmpipe).  The band's rows are split into
@@ -14,20 +15,21 @@
 //             `partial`, so pass 3 alone is a 1R1W column scan.
 //
 // Bindings (std430 SSBOs):
-//   1  value_t table[]      this band, [rows, lanes] (read-write; pass 1 and 3)
-//   2  value_t partial[]    [chunks, lanes]          (pass 1 writes, 2 read-write, 3 reads)
-//   3  value_t carry_in[]   [lanes]                  (pass 2 reads; zero for the first band)
-//   4  value_t carry_out[]  [lanes]                  (pass 3 writes)
-// Uniforms: u_lanes, u_rows (rows in this band), u_chunk_rows, u_chunks, u_table_base (element
-//   offset of the band inside the bound range).
-// Defines: SAT_TYPE, CHANNELS (sat_value.glsl), COL_THREADS (work-group size), COL_LANES (lanes
-//   per invocation: 1 on GPUs, 16 with 8 threads on llvmpipe), COLS_PASS.
+//   1  pack_t table[]       this band, [rows, lanes] (read-write; pass 1 and 3)
+//   2  pack_t partial[]     [chunks, lanes]          (pass 1 writes, 2 read-write, 3 reads)
+//   3  pack_t carry_in[]    [lanes]                  (pass 2 reads; zero for the first band)
+//   4  pack_t carry_out[]   [lanes]                  (pass 3 writes)
+// Uniforms: u_lanes (packs per row), u_rows (rows in this band), u_chunk_rows, u_chunks,
+//   u_table_base (offset of the band inside the bound range, in packs).
+// Defines: SAT_TYPE, CHANNELS (sat_value.glsl), SAT_PACK (sat_pack.glsl), COL_THREADS (work-group
+//   size), COL_LANES (packs per invocation: 1 on GPUs, see satbake/backends/gl.py for llvmpipe),
+//   COLS_PASS.
 //
 // Dispatch geometry: passes 1 and 3: (ceil(lanes / (COL_THREADS * COL_LANES)), chunks, 1), one
 //   invocation per (COL_LANES lanes, chunk) walking its chunk's rows serially; pass 2:
 //   (ceil(lanes / (COL_THREADS * COL_LANES)), 1, 1).
 //
-// Precision: as sat_rows.comp; the float32 association depends on the chunking.
+// Precision: as sat_rows.comp; the float32 association depends on the chunking, not on SAT_PACK.
 
 #version 430
 #if SAT_TYPE != 0
@@ -35,13 +37,14 @@
 #endif
 
 #include "sat_value.glsl"
+#include "sat_pack.glsl"
 
 layout(local_size_x = COL_THREADS) in;
 
-layout(std430, binding = 1) restrict buffer Table { value_t table[]; };
-layout(std430, binding = 2) restrict buffer Partial { value_t partial[]; };
-layout(std430, binding = 3) readonly restrict buffer CarryIn { value_t carry_in[]; };
-layout(std430, binding = 4) writeonly restrict buffer CarryOut { value_t carry_out[]; };
+layout(std430, binding = 1) restrict buffer Table { pack_t table[]; };
+layout(std430, binding = 2) restrict buffer Partial { pack_t partial[]; };
+layout(std430, binding = 3) readonly restrict buffer CarryIn { pack_t carry_in[]; };
+layout(std430, binding = 4) writeonly restrict buffer CarryOut { pack_t carry_out[]; };
 
 uniform uint u_lanes;
 uniform uint u_rows;
@@ -55,20 +58,20 @@ void main() {
     for (uint i = 0u; i < COL_LANES; ++i) {
         const uint lane = first + i * COL_THREADS;
         if (lane >= u_lanes) break;
-        value_t run = carry_in[lane];
+        pack_t run = carry_in[lane];
         for (uint j = 0u; j < u_chunks; ++j) {
-            const value_t sum = partial[j * u_lanes + lane];
+            const pack_t sum = partial[j * u_lanes + lane];
             partial[j * u_lanes + lane] = run;
-            run = v_add(run, sum);
+            run = p_add(run, sum);
         }
     }
 #else
     const uint chunk = gl_WorkGroupID.y;
     const uint r0 = chunk * u_chunk_rows;
     const uint r1 = min(r0 + u_chunk_rows, u_rows);
-    value_t run[COL_LANES];
+    pack_t run[COL_LANES];
 #if COLS_PASS == 1
-    for (uint i = 0u; i < COL_LANES; ++i) run[i] = v_zero();
+    for (uint i = 0u; i < COL_LANES; ++i) run[i] = p_zero();
 #elif COLS_PASS == 3
     for (uint i = 0u; i < COL_LANES; ++i) {
         const uint lane = min(first + i * COL_THREADS, u_lanes - 1u);
@@ -82,7 +85,7 @@ void main() {
             const uint lane = first + i * COL_THREADS;
             if (lane < u_lanes) {
                 const uint at = u_table_base + r * u_lanes + lane;
-                run[i] = v_add(run[i], table[at]);
+                run[i] = p_add(run[i], table[at]);
 #if COLS_PASS == 3
                 table[at] = run[i];
 #endif

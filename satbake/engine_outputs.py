@@ -23,8 +23,6 @@ from satbake import paraboloid as pb
 __all__ = ["cached_brdf_lut", "lut_cache_dir", "write_engine_outputs"]
 
 
-
-
 def _cube_block_average(faces: np.ndarray, factor: int) -> np.ndarray:
     """Solid-angle-weighted ``factor x factor`` block means of GL cube faces ``[6, S, S, 3]``."""
     from satbake import projections as proj

@@ -286,6 +286,27 @@ def test_geometry_variants_match_reference(
     check_table(name, table, kind, size, 3, order)
 
 
+@pytest.mark.parametrize(
+    ("size", "channels"), [(37, 3), (66, 3), (64, 1), (38, 2), (37, 4)], ids=lambda v: str(v)
+)
+@pytest.mark.parametrize("name", ["gl-scan", "gl-scan-banded-software"])
+def test_gl_vector_packs_match_reference(name: str, size: int, channels: int):
+    """GL software profile: SAT_PACK 1, 2 and 4 (as lanes = M * C allows), whole and banded."""
+    backend = open_backend(name)
+    if backend.profile == "software":
+        from satbake import kernels
+
+        lanes = size * channels
+        widest = 4 if lanes % 4 == 0 else 2 if lanes % 2 == 0 else 1
+        for encoding, bits, most in (("paper", 0, 4), ("wrap", 64, 4), ("wrap", 128, 2)):
+            pack = backend._pack(kernels.value_type(encoding, bits), lanes)
+            assert pack == min(widest, most), (encoding, bits, lanes, pack)
+    for encoding in ("paper", "wrap"):
+        for order in (1, 2, 3):
+            table = build(name, "lognormal", size, channels, order, encoding)
+            check_table(name, table, "lognormal", size, channels, order)
+
+
 @pytest.mark.parametrize("channels", [1, 2, 4])
 @pytest.mark.parametrize("name", [n for n in BACKENDS if n != "gl-rd"])
 def test_rint_ties_and_channel_counts(name: str, channels: int):

@@ -7,7 +7,8 @@ Two algorithms (``GLBackend(algorithm=...)`` or ``$SATBAKE_GL_ALGORITHM``; defau
           (float32) and ``wrap`` (uint64 via ``GL_ARB_gpu_shader_int64``; 128 bits as two uint64
           with carry), the latter bit-identical to :func:`satbake.sat.reference_table`.  The
           float32 image is uploaded and quantised on the GPU exactly as :func:`~satbake.sat.
-          quantise` does (see ``gl/include/sat_value.glsl``).
+          quantise` does (see ``gl/include/sat_value.glsl``).  The ``software`` profile moves
+          values in packs of up to 4 per SSBO access (``gl/include/sat_pack.glsl``).
 ``rd``    the paper's recursive doubling (Hensley et al. 2005) in fragment-shader passes over
           ping-pong RGBA32F textures (``gl/sat_rd.frag``): ``paper`` only, the faithful baseline.
 
@@ -56,12 +57,13 @@ def _current(method: F) -> F:
 
 
 SCAN_SHAPES = {"gpu": GPU_SCAN, "software": SOFTWARE_SCAN}
-# Software profile: values per SSBO access (SAT_PACK, gl/include/sat_pack.glsl) by SAT_TYPE, the
-# largest dividing lanes = M * C is used; and the column scan's lanes per invocation.  llvmpipe
-# loops over the SIMD lanes at every SSBO access of a non-uniform address, so each vec4 access
-# costs about what a scalar one does.  GPUs: one value per access, SOFTWARE_SCAN.col_lanes.
+# Software profile: the most values per SSBO access (SAT_PACK, gl/include/sat_pack.glsl) by
+# SAT_TYPE; the largest that divides lanes = M * C is used (GPUs: 1).  llvmpipe loops over the
+# SIMD lanes at every SSBO access of a non-uniform address, so a vec4 access costs about what a
+# scalar one does.  The kernels' lanes are then packs: ScanShape.col_lanes packs per column
+# invocation (16: NIR unrolls that loop; left rolled, as at 64, its iterations count against
+# gallivm's 65535 per shader for all loops together, reached at row 992: wrong tables, no error).
 SOFTWARE_PACKS = {0: 4, 1: 4, 2: 2}
-SOFTWARE_COL_VALUES = 64
 
 
 @dataclass
@@ -366,9 +368,8 @@ class GLBackend:
         elem_bytes = vt.nbytes * pack
         chunks = -(-band.rows // chunk_rows)
         sh = self.shape
-        col_lanes = sh.col_lanes if self.profile == "gpu" else SOFTWARE_COL_VALUES // pack
-        groups = -(-packs // (sh.col_threads * col_lanes))
-        base = {**base, "COL_THREADS": sh.col_threads, "COL_LANES": col_lanes}
+        groups = -(-packs // (sh.col_threads * sh.col_lanes))
+        base = {**base, "COL_THREADS": sh.col_threads, "COL_LANES": sh.col_lanes}
         uniforms = {"u_lanes": packs, "u_rows": band.rows, "u_chunk_rows": chunk_rows}
         uniforms["u_chunks"] = chunks
         if chunks > 1:
