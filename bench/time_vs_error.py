@@ -23,7 +23,7 @@ Writes ``time_vs_error.{md,json}`` and ``time_vs_error_<probe>.png`` to ``--out`
 cube 64, batch of 2, 256 directions (for CI).  ``--all``: every backend and quality at both sizes,
 cold and batch (longer than the default grid).
 
-    python bench/time_vs_error.py          # about 9 minutes on 2 cores
+    python bench/time_vs_error.py          # about 6 minutes on 2 cores
     python bench/time_vs_error.py --quick --out /tmp/tve
 """
 
