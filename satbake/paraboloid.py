@@ -181,13 +181,14 @@ def supersample_for(texel: float, source_texel: float, cap: int = 16) -> int:
     Magnification (``texel <= source_texel``): 1, the bilinear interpolant at the texel centre —
     which *is* its footprint average wherever the footprint stays inside one source texel cell
     (a bilinear function's mean over a centred square is its centre value), as texture hardware
-    does.  Minification: ``ceil(2 texel / source_texel)``, sub-samples <= half a source texel
-    apart, in [2, cap].
+    does.  Minification: ``ceil(texel / source_texel)`` in [2, cap], sub-samples at most one
+    source texel apart: the bilinear tents of samples that close sum to about one over every
+    source texel, so each texel's energy reaches the face whatever its phase.
     """
     ratio = texel / max(source_texel, 1e-9)
     if ratio <= 1.0:
         return 1
-    return int(min(cap, max(2, math.ceil(2.0 * ratio))))
+    return int(min(cap, max(2, math.ceil(ratio))))
 
 
 def choose_supersample(source: RadianceSource, size: int) -> int:
