@@ -54,8 +54,15 @@ def test_includes_resolve_once_and_defines_follow_version(fake_roots):
     assert "#include" not in text
 
 
+CL_FIXTURE = ROOT / "tests" / "cl" / "loader_fixture"  # OpenCL C stays in .cl/.h files
+
+
+def _put(folder, name, fixture):
+    (folder / name).write_text((CL_FIXTURE / fixture).read_text())
+
+
 def test_missing_include_raises(fake_roots):
-    (fake_roots / "cl" / "k.cl").write_text('#include "nowhere.h"\n')
+    _put(fake_roots / "cl", "k.cl", "missing.cl")
     with pytest.raises(kernels.MissingInclude, match=r"nowhere\.h"):
         kernels.source("cl", "k.cl")
     with pytest.raises(kernels.MissingInclude):
@@ -64,11 +71,11 @@ def test_missing_include_raises(fake_roots):
 
 def test_include_cycles_end_and_bad_defines_raise(fake_roots):
     cl = fake_roots / "cl"
-    (cl / "x.h").write_text('#include "y.h"\nint x;\n')
-    (cl / "y.h").write_text('#include "x.h"\nint y;\n')
-    (cl / "k.cl").write_text('#include "x.h"\n')
+    for name in ("x.h", "y.h"):
+        _put(cl, name, name)
+    _put(cl, "k.cl", "cycle.cl")
     assert kernels.source("cl", "k.cl") == "int y;\nint x;\n"  # each file once
-    (cl / "ok.cl").write_text("int x;\n")
+    _put(cl, "ok.cl", "ok.cl")
     with pytest.raises(ValueError):
         kernels.source("cl", "ok.cl", {"not an identifier": 1})
     with pytest.raises(ValueError):
@@ -77,9 +84,9 @@ def test_include_cycles_end_and_bad_defines_raise(fake_roots):
 
 def test_sources_are_cached_and_hash_tracks_edits(fake_roots):
     cl = fake_roots / "cl"
-    (cl / "k.cl").write_text("int v = 1;\n")
+    _put(cl, "k.cl", "v1.cl")
     first, digest = kernels.source("cl", "k.cl"), kernels.sources_hash()
-    (cl / "k.cl").write_text("int v = 2;\n")
+    _put(cl, "k.cl", "v2.cl")
     assert kernels.source("cl", "k.cl") == first  # cached until clear_cache()
     kernels.clear_cache()
     assert kernels.source("cl", "k.cl") != first

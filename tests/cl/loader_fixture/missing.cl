@@ -1,0 +1,2 @@
+// loader fixture: an include that does not exist
+#include "nowhere.h"

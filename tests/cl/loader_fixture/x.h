@@ -1,0 +1,2 @@
+#include "y.h"
+int x;
