@@ -113,11 +113,12 @@ def grid_for(args: argparse.Namespace) -> Grid:
             for q in QUALITIES
         ]
     else:
-        # The machine's default backend at both sizes (batch at 512, the target's size); the
-        # other backends and the paper's quality at 256 only (the 15-minute budget).
+        # The machine's default backend at both qualities and sizes, cold and batch; the cpu
+        # backend at 512; the other backends and the paper's method cold at 256 (the 15-minute
+        # budget).
         variants = [
-            Variant("auto", "default", cubes, True),
-            Variant("auto", "draft", cubes, True),
+            Variant("auto", "default", cubes, True, cubes),
+            Variant("auto", "draft", cubes, True, cubes),
             Variant("cpu", "default", (512,), True),
             Variant("auto", "paper", (256,), False),
             Variant("gl", "default", (256,), False),
