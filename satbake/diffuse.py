@@ -156,46 +156,53 @@ def _sh_recurrence(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def _sh_basis_at(
+    x: float, y: float, z: float, norms: np.ndarray, rec: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``out[l^2 + l + m] = Y_lm(x, y, z)`` for l <= lmax (the basis of :func:`sh_basis`):
+    cos / sin (m phi) by the angle-addition recurrence, P_l^m by :func:`_sh_recurrence`."""
+    lmax = norms.shape[0] - 1
+    cm, sm = 1.0, 0.0  # cos(m phi) sin^m(theta), sin(m phi) sin^m(theta) at m
+    pmm = 1.0
+    for m in range(lmax + 1):
+        if m > 0:
+            cm, sm = cm * x - sm * y, cm * y + sm * x
+            pmm *= 2 * m - 1
+        p_prev = 0.0
+        p = pmm
+        for l in range(m, lmax + 1):
+            if l == m + 1:
+                p_prev, p = p, (2 * m + 1) * z * pmm
+            elif l > m + 1:
+                p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
+            base = l * l + l
+            if m == 0:
+                out[base] = norms[l, 0] * p
+            else:
+                out[base + m] = norms[l, m] * cm * p
+                out[base - m] = norms[l, m] * sm * p
+
+
 @numba.njit(parallel=True, cache=True)
 def _sh_eval_kernel(
     dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
-    """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])`` (the basis of :func:`sh_basis`)."""
+    """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])``, in blocks of 256 points (one basis buffer
+    per block; the coefficients transposed so each channel's dot product is contiguous)."""
     norms = _sh_norms(lmax)
     rec = _sh_recurrence(lmax)
-    channels = coeffs.shape[1]
-    for q in numba.prange(dirs.shape[0]):
-        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-        cm = np.empty(lmax + 1)
-        sm = np.empty(lmax + 1)
-        cm[0], sm[0] = 1.0, 0.0
-        for m in range(1, lmax + 1):
-            cm[m] = cm[m - 1] * x - sm[m - 1] * y
-            sm[m] = cm[m - 1] * y + sm[m - 1] * x
-        acc = np.zeros(channels)
-        pmm = 1.0
-        for m in range(lmax + 1):
-            if m > 0:
-                pmm *= 2 * m - 1
-            p_prev = 0.0
-            p = pmm
-            for l in range(m, lmax + 1):
-                if l == m + 1:
-                    p_prev, p = p, (2 * m + 1) * z * pmm
-                elif l > m + 1:
-                    p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
-                base = l * l + l
-                if m == 0:
-                    v = norms[l, 0] * p
-                    for c in range(channels):
-                        acc[c] += coeffs[base, c] * v
-                else:
-                    vc = norms[l, m] * cm[m] * p
-                    vs = norms[l, m] * sm[m] * p
-                    for c in range(channels):
-                        acc[c] += coeffs[base + m, c] * vc + coeffs[base - m, c] * vs
-        for c in range(channels):
-            out[q, c] = acc[c]
+    count, channels = dirs.shape[0], coeffs.shape[1]
+    by_channel = np.ascontiguousarray(coeffs.T)
+    for b in numba.prange((count + 255) // 256):
+        basis = np.empty(coeffs.shape[0])
+        for q in range(b * 256, min(count, b * 256 + 256)):
+            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
+            for c in range(channels):
+                acc = 0.0
+                for k in range(basis.shape[0]):
+                    acc += by_channel[c, k] * basis[k]
+                out[q, c] = acc
 
 
 @numba.njit(parallel=True, cache=True)
@@ -209,36 +216,12 @@ def _sh_project_kernel(
     blocks = partial.shape[0]
     count = dirs.shape[0]
     for b in numba.prange(blocks):
-        cm = np.empty(lmax + 1)
-        sm = np.empty(lmax + 1)
+        basis = np.empty(partial.shape[1])
         for q in range(b * count // blocks, (b + 1) * count // blocks):
-            x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-            cm[0], sm[0] = 1.0, 0.0
-            for m in range(1, lmax + 1):
-                cm[m] = cm[m - 1] * x - sm[m - 1] * y
-                sm[m] = cm[m - 1] * y + sm[m - 1] * x
-            pmm = 1.0
-            for m in range(lmax + 1):
-                if m > 0:
-                    pmm *= 2 * m - 1
-                p_prev = 0.0
-                p = pmm
-                for l in range(m, lmax + 1):
-                    if l == m + 1:
-                        p_prev, p = p, (2 * m + 1) * z * pmm
-                    elif l > m + 1:
-                        p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
-                    base = l * l + l
-                    if m == 0:
-                        v = norms[l, 0] * p
-                        for c in range(channels):
-                            partial[b, base, c] += v * values[q, c]
-                    else:
-                        vc = norms[l, m] * cm[m] * p
-                        vs = norms[l, m] * sm[m] * p
-                        for c in range(channels):
-                            partial[b, base + m, c] += vc * values[q, c]
-                            partial[b, base - m, c] += vs * values[q, c]
+            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
+            for k in range(basis.shape[0]):
+                for c in range(channels):
+                    partial[b, k, c] += basis[k] * values[q, c]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -248,46 +231,28 @@ def _sh_eval_faces_kernel(
     """SH at front-face directions ``d`` and their back-face twins ``(x, -y, z)`` at once.
 
     The twins share z and x, so P_l^m and cos(m phi) terms agree and the sin(m phi) terms
-    change sign: ``out[0] = A + B``, ``out[1] = A - B``.
+    change sign: ``out[0] = A + B``, ``out[1] = A - B`` (A: the m >= 0 terms, B: m < 0).
     """
     norms = _sh_norms(lmax)
     rec = _sh_recurrence(lmax)
-    channels = coeffs.shape[1]
-    for q in numba.prange(dirs.shape[0]):
-        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-        cm = np.empty(lmax + 1)
-        sm = np.empty(lmax + 1)
-        cm[0], sm[0] = 1.0, 0.0
-        for m in range(1, lmax + 1):
-            cm[m] = cm[m - 1] * x - sm[m - 1] * y
-            sm[m] = cm[m - 1] * y + sm[m - 1] * x
-        even = np.zeros(channels)
-        odd = np.zeros(channels)
-        pmm = 1.0
-        for m in range(lmax + 1):
-            if m > 0:
-                pmm *= 2 * m - 1
-            p_prev = 0.0
-            p = pmm
-            for l in range(m, lmax + 1):
-                if l == m + 1:
-                    p_prev, p = p, (2 * m + 1) * z * pmm
-                elif l > m + 1:
-                    p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
-                base = l * l + l
-                if m == 0:
-                    v = norms[l, 0] * p
-                    for c in range(channels):
-                        even[c] += coeffs[base, c] * v
-                else:
-                    vc = norms[l, m] * cm[m] * p
-                    vs = norms[l, m] * sm[m] * p
-                    for c in range(channels):
-                        even[c] += coeffs[base + m, c] * vc
-                        odd[c] += coeffs[base - m, c] * vs
-        for c in range(channels):
-            out[0, q, c] = even[c] + odd[c]
-            out[1, q, c] = even[c] - odd[c]
+    count, channels, size = dirs.shape[0], coeffs.shape[1], coeffs.shape[0]
+    by_channel = np.ascontiguousarray(coeffs.T)
+    sine = np.zeros((channels, size))  # the coefficients of the m < 0 (sin) terms only
+    for l in range(lmax + 1):
+        for m in range(1, l + 1):
+            sine[:, l * l + l - m] = by_channel[:, l * l + l - m]
+    for b in numba.prange((count + 255) // 256):
+        basis = np.empty(size)
+        for q in range(b * 256, min(count, b * 256 + 256)):
+            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
+            for c in range(channels):
+                total = 0.0
+                odd = 0.0
+                for k in range(size):
+                    total += by_channel[c, k] * basis[k]
+                    odd += sine[c, k] * basis[k]
+                out[0, q, c] = total
+                out[1, q, c] = total - 2.0 * odd
 
 
 def sh_evaluate_faces(coeffs: np.ndarray, size: int, padding: int) -> np.ndarray:
