@@ -21,9 +21,10 @@ from typing import Any
 import numpy as np
 
 from satbake import kernels
+from satbake.backends.device import StagedBuild
 from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
-from satbake.sat import EncodingPlan, SatTable
+from satbake.sat import EncodingPlan
 
 PROFILES = ("auto", "gpu", "cpu")
 TARGET_WORK_ITEMS = 1 << 18  # column-scan parallelism to aim for on a GPU
@@ -86,7 +87,7 @@ def _devices(cl: Any, platform: Any) -> list[Any]:
         return []
 
 
-class CLBackend:
+class CLBackend(StagedBuild):
     """Builds tables on one OpenCL device (first GPU, else PoCL on the CPU in CI).
 
     ``device``: a ``$SATBAKE_CL_DEVICE``-style selector.  ``profile``: scan geometry, ``"gpu"``
@@ -139,21 +140,6 @@ class CLBackend:
 
     def encodings(self) -> tuple[str, ...]:
         return ("paper", "wrap") if self.full_profile else ("paper",)
-
-    def build(self, image: np.ndarray, plan: EncodingPlan) -> SatTable:
-        t0 = time.perf_counter()
-        staged = self.upload(image)
-        t1 = time.perf_counter()
-        try:
-            table = self.build_on_device(staged, plan)
-            t2 = time.perf_counter()
-            data = self.download(table)
-            self.release(table)
-        finally:
-            self.release(staged)
-        t3 = time.perf_counter()
-        timings = {"upload_s": t1 - t0, "build_s": t2 - t1, "download_s": t3 - t2}
-        return SatTable(data, plan, self.name, self.device(), timings)
 
     def close(self) -> None:
         self.queue.finish()

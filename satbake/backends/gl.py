@@ -30,9 +30,10 @@ from typing import Any, TypeVar
 import numpy as np
 
 from satbake import kernels
+from satbake.backends.device import StagedBuild
 from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
-from satbake.sat import EncodingPlan, SatTable
+from satbake.sat import EncodingPlan
 
 ALGORITHMS = ("scan", "rd")
 PROFILES = ("auto", "gpu", "software")
@@ -92,7 +93,7 @@ class _Band:
     rows: int
 
 
-class GLBackend:
+class GLBackend(StagedBuild):
     """Builds tables on a standalone EGL context (Mesa llvmpipe in CI, any GL 4.3+ GPU).
 
     ``algorithm``: ``"scan"`` or ``"rd"`` (default ``$SATBAKE_GL_ALGORITHM`` or ``"scan"``).
@@ -158,21 +159,6 @@ class GLBackend:
         if self.algorithm == "rd" or not self.int64:
             return ("paper",)
         return ("paper", "wrap")
-
-    def build(self, image: np.ndarray, plan: EncodingPlan) -> SatTable:
-        t0 = time.perf_counter()
-        staged = self.upload(image)
-        t1 = time.perf_counter()
-        try:
-            table = self.build_on_device(staged, plan)
-            t2 = time.perf_counter()
-            data = self.download(table)
-            self.release(table)
-        finally:
-            self.release(staged)
-        t3 = time.perf_counter()
-        timings = {"upload_s": t1 - t0, "build_s": t2 - t1, "download_s": t3 - t2}
-        return SatTable(data, plan, self.name, self.device(), timings)
 
     def close(self) -> None:
         with self.ctx:
