@@ -188,6 +188,23 @@ def test_plan_levels_sizes_and_methods():
         "face",
         "paper",
     ]
+    # SAT levels keep at least MIN_SAT_LEVEL_SIZE texels (here r = 0.6 would be 32 by the rule).
+    assert level_size(Lobe("ggx", 0.6), 512) == 32 and sizes[3] == 64
+
+
+def test_draft_quality_halves_only_the_narrow_levels():
+    """draft: two texels across the median radius (docs/chains.md): r = 0.2 drops from 256 to
+    128 texels at N = 512; the 64-texel SAT floor holds r = 0.4 and 0.6 where they were."""
+    rough = roughness_levels(6)
+    default = plan_levels("ggx", rough, 512)
+    draft = plan_levels("ggx", rough, 512, quality="draft")
+    assert [s.method for s in draft] == [s.method for s in default]
+    assert [s.size for s in default][:4] == [512, 256, 64, 64]
+    assert [s.size for s in draft][:4] == [512, 128, 64, 64]
+    for spec in draft[1:]:
+        assert 4.0 / spec.size <= spec.lobe.cone(0.5) / 2 or spec.size in (16, 64)
+    with pytest.raises(KeyError):
+        plan_levels("ggx", rough, 512, quality="fastest")
 
 
 # --------------------------------------------------------------------------------------------

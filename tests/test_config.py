@@ -85,6 +85,7 @@ def test_pyproject_tool_table_with_pipeline_subtable(tmp_path):
         ("[pipeline]\njobz = 2\n", "unknown setting 'jobz'"),
         ("face_size = \n", "not valid TOML"),
         ("orders = [4]\n", "orders must be a non-empty subset"),
+        ('quality = "fast"\n', "quality must be one of default, draft"),
     ],
 )
 def test_bad_config_names_the_file_and_the_key(tmp_path, text, message):
