@@ -1,10 +1,10 @@
-"""Compiled (numba) footprint resampling of equirect probes into dual-paraboloid and cube texels.
+"""Compiled (numba) footprint resampling of equirect and cube probes into paraboloid / cube texels.
 
 The numpy path (:func:`satbake.paraboloid.to_dual_paraboloid`, :func:`satbake.cube.from_source`
 over :meth:`satbake.probe.Probe.lookup`) builds direction arrays for every sub-sample and reads
-them back; for an equirect source these kernels do the same arithmetic per sub-sample in one
-fused loop (float64 throughout, the same formulas, so results agree to rounding; tests compare the
-two paths):
+them back; for an equirect or cube-layout source these kernels do the same arithmetic per
+sub-sample in one fused loop (float64 throughout, the same formulas, so results agree to rounding;
+tests compare the two paths):
 
 * dual-paraboloid texel (i, j) of face f: ``k x k`` stratified sub-samples at
   ``(s, t) = c_(i,j) + ((a + 1/2) / k - 1/2) 2 / N``, weights ``J = 4 / (1 + s^2 + t^2)^2``
@@ -12,9 +12,10 @@ two paths):
 * cube texel (i, j) of GL face f: sub-samples at pixel ``(i + (a + 1/2) / k, j + (b + 1/2) / k)``,
   weights ``(1 + u^2 + v^2)^(-3/2)``, direction through the face plane (OpenGL 4.6 table 8.19);
 * each direction is taken to the source frame by ``to_source`` (rotation / mirror, row-major
-  3 x 3), mapped to equirect pixel coordinates ``x = W (atan2(x, -z) / 2 pi + 1/2)``,
-  ``y = H atan2(|(x, z)|, y) / pi`` and read bilinearly (x wraps, y clamps), as
-  :meth:`satbake.probe.Probe.lookup` does.
+  3 x 3), then read bilinearly as :meth:`satbake.probe.Probe.lookup` does: equirect pixel
+  coordinates ``x = W (atan2(x, -z) / 2 pi + 1/2)``, ``y = H atan2(|(x, z)|, y) / pi`` (x wraps,
+  y clamps); cube sources by the major axis (GL face, ``satbake.projections.dir_to_cube``) on
+  faces padded by one texel from their neighbours (clamped at the padded edge).
 
 Rows run in parallel (``prange``); compiled once, cached on disk beside this module.
 """
@@ -27,19 +28,22 @@ from typing import Any, TypeGuard
 import numba
 import numpy as np
 
+from satbake import projections as proj
 from satbake.cube import gl_basis, texel_sample
 from satbake.paraboloid import coordinates
-from satbake.probe import Probe
+from satbake.probe import CUBE_PROJECTIONS, Probe, _pad_cube
+
+EQUIRECT, CUBE = 0, 1  # source kinds of the compiled reader
 
 
 def supports(source: Any) -> TypeGuard[Probe]:
-    """True when ``source`` is an equirect :class:`~satbake.probe.Probe` these kernels can read."""
-    return (
-        isinstance(source, Probe)
-        and source.projection == "equirect"
-        and source.pixels.ndim == 3
-        and source.pixels.shape[-1] == 3
-    )
+    """True when ``source`` is an equirect or cube-layout :class:`~satbake.probe.Probe` (cross,
+    strip, faces) of RGB pixels: the projections these kernels read."""
+    if not isinstance(source, Probe) or source.pixels.shape[-1] != 3:
+        return False
+    if source.projection == "equirect":
+        return source.pixels.ndim == 3
+    return source.projection in CUBE_PROJECTIONS and source.pixels.ndim == 4
 
 
 def _to_source(source: Probe) -> np.ndarray:
@@ -47,43 +51,77 @@ def _to_source(source: Probe) -> np.ndarray:
     return np.eye(3) if matrix is None else np.ascontiguousarray(matrix, dtype=np.float64)
 
 
+def _source_table(source: Probe) -> tuple[int, np.ndarray, np.ndarray]:
+    """(kind, images ``[F, H, W, 3]`` float32, per-face axes ``[6, 4]``) for the reader.
+
+    Equirect: one image.  Cube: the six GL faces padded by one texel from their neighbours
+    (:func:`satbake.probe._pad_cube`, as ``Probe.lookup`` reads them), and per face the source
+    axis and sign of its s and t coordinates (``satbake.projections``: sc, tc).
+    """
+    axes = np.zeros((6, 4))
+    if source.projection == "equirect":
+        return EQUIRECT, np.ascontiguousarray(source.pixels[None], dtype=np.float32), axes
+    axes[:, 0], axes[:, 1] = proj._SC_AXIS, proj._SC_SIGN
+    axes[:, 2], axes[:, 3] = proj._TC_AXIS, proj._TC_SIGN
+    return CUBE, np.ascontiguousarray(_pad_cube(source.pixels), dtype=np.float32), axes
+
+
 def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) -> np.ndarray:
     """Faces ``[2, M, M, 3]`` float32 (front, back), ``M = size + 2 padding``: see module doc."""
-    pixels = np.ascontiguousarray(source.pixels, dtype=np.float32)
+    kind, table, axes = _source_table(source)
     c = coordinates(size, padding)
     out = np.empty((2, c.size, c.size, 3), dtype=np.float32)
-    _dp_kernel(pixels, _to_source(source), c, 2.0 / size, int(supersample), out)
+    _dp_kernel(kind, table, axes, _to_source(source), c, 2.0 / size, int(supersample), out)
     return out
 
 
 def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
     """Cube faces ``[6, S, S, 3]`` float32 in GL cube-map addressing: see module doc."""
-    pixels = np.ascontiguousarray(source.pixels, dtype=np.float32)
+    kind, table, axes = _source_table(source)
     out = np.empty((6, size, size, 3), dtype=np.float32)
     basis = np.ascontiguousarray(gl_basis(), dtype=np.float64)
-    _cube_kernel(pixels, _to_source(source), basis, int(size), int(supersample), out)
+    rot = _to_source(source)
+    _cube_kernel(kind, table, axes, rot, basis, int(size), int(supersample), out)
     return out
 
 
 @numba.njit(cache=True, inline="always")
-def _equirect_read(pixels, rot, dx, dy, dz, acc, weight):
-    """acc += weight * bilinear(pixels, direction) (direction in world frame, unit length)."""
+def _read(kind, table, axes, rot, dx, dy, dz, acc, weight):
+    """acc += weight * bilinear(source, direction) (world frame, unit length): see module doc."""
     sx = rot[0, 0] * dx + rot[0, 1] * dy + rot[0, 2] * dz
     sy = rot[1, 0] * dx + rot[1, 1] * dy + rot[1, 2] * dz
     sz = rot[2, 0] * dx + rot[2, 1] * dy + rot[2, 2] * dz
-    height, width = pixels.shape[0], pixels.shape[1]
-    theta = math.atan2(math.hypot(sx, sz), sy)
-    phi = math.atan2(sx, -sz)
-    x = width * (phi / (2.0 * math.pi) + 0.5) - 0.5
-    y = height * theta / math.pi - 0.5
+    height, width = table.shape[1], table.shape[2]
+    if kind == EQUIRECT:
+        f = 0
+        theta = math.atan2(math.hypot(sx, sz), sy)
+        phi = math.atan2(sx, -sz)
+        x = width * (phi / (2.0 * math.pi) + 0.5) - 0.5
+        y = height * theta / math.pi - 0.5
+    else:  # the first major axis, as numpy's argmax; padded faces: pixel + 1
+        ax, ay, az = abs(sx), abs(sy), abs(sz)
+        axis = 0 if (ax >= ay and ax >= az) else (1 if ay >= az else 2)
+        d = (sx, sy, sz)
+        major = d[axis]
+        f = 2 * axis + (1 if major < 0.0 else 0)
+        sc = axes[f, 1] * d[int(axes[f, 0])] / abs(major)
+        tc = axes[f, 3] * d[int(axes[f, 2])] / abs(major)
+        size = width - 2
+        x = 0.5 * size * (sc + 1.0) + 1.0 - 0.5
+        y = 0.5 * size * (tc + 1.0) + 1.0 - 0.5
     x0f = math.floor(x)
     y0f = math.floor(y)
     fx = x - x0f
     fy = y - y0f
-    x0 = int(x0f) % width
-    x1 = x0 + 1
-    if x1 == width:
-        x1 = 0
+    x0 = int(x0f)
+    if kind == EQUIRECT:  # azimuth wraps
+        x0 = x0 % width
+        x1 = x0 + 1
+        if x1 == width:
+            x1 = 0
+    else:
+        x1 = min(max(x0 + 1, 0), width - 1)
+        x0 = min(max(x0, 0), width - 1)
     y0 = int(y0f)
     y1 = min(max(y0 + 1, 0), height - 1)
     y0 = min(max(y0, 0), height - 1)
@@ -93,15 +131,15 @@ def _equirect_read(pixels, rot, dx, dy, dz, acc, weight):
     w11 = fx * fy * weight
     for ch in range(3):
         acc[ch] += (
-            pixels[y0, x0, ch] * w00
-            + pixels[y0, x1, ch] * w01
-            + pixels[y1, x0, ch] * w10
-            + pixels[y1, x1, ch] * w11
+            table[f, y0, x0, ch] * w00
+            + table[f, y0, x1, ch] * w01
+            + table[f, y1, x0, ch] * w10
+            + table[f, y1, x1, ch] * w11
         )
 
 
 @numba.njit(parallel=True, cache=True)
-def _dp_kernel(pixels, rot, coords, texel, k, out):
+def _dp_kernel(kind, table, axes, rot, coords, texel, k, out):
     m = coords.size
     for row in numba.prange(2 * m):
         face = row // m
@@ -118,8 +156,10 @@ def _dp_kernel(pixels, rot, coords, texel, k, out):
                     r2 = s * s + t * t
                     inv = 1.0 / (1.0 + r2)
                     weight = 4.0 * inv * inv
-                    _equirect_read(
-                        pixels,
+                    _read(
+                        kind,
+                        table,
+                        axes,
                         rot,
                         2.0 * s * inv,
                         sign * (1.0 - r2) * inv,
@@ -133,7 +173,7 @@ def _dp_kernel(pixels, rot, coords, texel, k, out):
 
 
 @numba.njit(parallel=True, cache=True)
-def _cube_kernel(pixels, rot, basis, size, k, out):
+def _cube_kernel(kind, table, axes, rot, basis, size, k, out):
     for row in numba.prange(6 * size):
         face = row // size
         j = row - face * size
@@ -144,7 +184,7 @@ def _cube_kernel(pixels, rot, basis, size, k, out):
             for b in range(k):
                 for a in range(k):
                     dx, dy, dz, weight = texel_sample(basis, face, i, j, a, b, k, size)
-                    _equirect_read(pixels, rot, dx, dy, dz, acc, weight)
+                    _read(kind, table, axes, rot, dx, dy, dz, acc, weight)
                     total += weight
             for ch in range(3):
                 out[face, j, i, ch] = acc[ch] / total

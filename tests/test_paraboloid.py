@@ -125,15 +125,29 @@ def test_padding_holds_real_directions_not_clamped_values():
     assert np.all(y[bright] < -0.45) and np.all(y[dark] > -0.55)
 
 
+def _cube_probe(rotate: float, flip_x: bool):
+    """A cube-cross probe with sharp, high-range content: a 1e4 patch on a tiled pattern."""
+    from tests.probes import in_memory_probe
+
+    rng = np.random.default_rng(11)
+    faces = rng.uniform(0.05, 2.0, (6, 24, 24, 3))
+    faces[2, 5:8, 9:12] = 1e4
+    return in_memory_probe(faces, "cross-h", rotate=rotate, flip_x=flip_x)
+
+
+@pytest.mark.parametrize("source", ["equirect", "cross-h"])
 @pytest.mark.parametrize(("rotate", "flip_x"), [(0.0, False), (37.0, True)])
-def test_compiled_equirect_resampling_equals_the_numpy_path(monkeypatch, rotate, flip_x):
+def test_compiled_resampling_equals_the_numpy_path(monkeypatch, source, rotate, flip_x):
     """satbake.resample does the numpy path's float64 arithmetic per sub-sample, fused; both
     round to float32 at the end, so they may differ by one float32 ulp per texel (2^-23 relative,
     bounded here by 2^-22 for the float64 summation-order difference before rounding)."""
     from satbake import cube, resample
     from satbake.probe import load_probe
 
-    probe = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr", rotate=rotate, flip_x=flip_x)
+    if source == "equirect":
+        probe = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr", rotate=rotate, flip_x=flip_x)
+    else:
+        probe = _cube_probe(rotate, flip_x)
     assert resample.supports(probe)
     fast_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
     fast_cube = cube.from_source(probe, 32)
