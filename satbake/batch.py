@@ -325,18 +325,21 @@ def run_job(job: Job) -> BakeResult:
 
 def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
-    install test faults, and use ``threads`` compiled-kernel threads (0: numba's default).
+    install test faults, and use ``threads`` compiled-kernel threads (0: numba's default; a
+    ``NUMBA_NUM_THREADS`` / ``SATBAKE_CPU_THREADS`` already in the environment is kept).
 
     Workers share the CPUs: ``jobs`` workers of ``cpu_count`` threads each would oversubscribe
     them, and a parallel kernel then waits at its barrier for a thread the OS has preempted (a
     scheduler slice, milliseconds, per kernel).  :class:`WorkerPool` gives each worker
     ``cpu_count // jobs`` threads.
     """
-    if threads > 0:
-        os.environ["NUMBA_NUM_THREADS"] = str(threads)  # before numba loads in this worker
+    if threads > 0:  # a user's own NUMBA_NUM_THREADS / SATBAKE_CPU_THREADS win
+        os.environ.setdefault("NUMBA_NUM_THREADS", str(threads))  # before numba loads here
         os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))  # cpu backend's table builds
-        if "numba" in sys.modules:
-            sys.modules["numba"].set_num_threads(threads)
+        numba = sys.modules.get("numba")
+        if numba is not None:
+            wanted = int(os.environ["NUMBA_NUM_THREADS"])
+            numba.set_num_threads(max(1, min(wanted, numba.config.NUMBA_NUM_THREADS)))
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
