@@ -47,6 +47,7 @@ import numba
 import numpy as np
 
 from satbake import paraboloid as pb
+from satbake.groundtruth import lobe_weight
 from satbake.lobes import Lobe, ignore_underflow
 
 if TYPE_CHECKING:
@@ -575,14 +576,7 @@ def _light_sums(
             c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
             if c <= 0.0:
                 continue
-            if kind == 0:
-                a2 = param * param
-                den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
-                w = c / (den * den)
-            elif kind == 1:
-                w = c**param
-            else:
-                w = c
+            w = lobe_weight(kind, param, c)
             r += w * energy[k, 0]
             g += w * energy[k, 1]
             b += w * energy[k, 2]
@@ -628,14 +622,7 @@ def _point_ratio(
             c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
             if c <= 0.0:
                 continue
-            if kind == 0:
-                a2 = param * param
-                den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
-                w = c / (den * den) * omega[k]
-            elif kind == 1:
-                w = c**param * omega[k]
-            else:
-                w = c * omega[k]
+            w = lobe_weight(kind, param, c) * omega[k]
             r += w * values[k, 0]
             g += w * values[k, 1]
             b += w * values[k, 2]

@@ -146,7 +146,7 @@ def source_texels(probe: Any) -> SourceTexels:
 
 
 @numba.njit(cache=True, inline="always")
-def _weight(kind: int, param: float, c: float) -> float:
+def lobe_weight(kind: int, param: float, c: float) -> float:
     """Unnormalised lobe weight per unit solid angle at cos(angle to the lobe axis) ``c``."""
     if c <= 0.0:
         return 0.0
@@ -182,7 +182,7 @@ def _lobe_sums(
             c = qx * dirs[t, 0] + qy * dirs[t, 1] + qz * dirs[t, 2]
             if c <= 0.0:
                 continue
-            w = _weight(kind, param, c)
+            w = lobe_weight(kind, param, c)
             r += w * omega_radiance[t, 0]
             g += w * omega_radiance[t, 1]
             b += w * omega_radiance[t, 2]
