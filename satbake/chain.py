@@ -23,7 +23,13 @@ A level's value at the output texel with axis R is (:mod:`satbake.diffuse` decom
            ``w N_k / 2`` get the discrete-box correction ``sqrt(w^2 + (n - 1) / n)`` (the source
            texel's own box adds variance 1/12 per axis) and are blended between ``floor`` and
            ``ceil`` (sat-math.md 5.3; never lerped reads).
-``brute``  the roughest levels: the residual by brute force over 64-texel faces (no SAT).
+``sh``     wide lobes, whose bands above ``lmax`` (32) hold at most ``SH_TAIL`` of their L1 mass
+           (:meth:`Lobe.sh_tail`; GGX r >= 0.4): no detail term at all.  Filtering the detail by
+           those bands moves the result by at most ``sh_tail x max |detail|`` (<= 0.3 % of the
+           light cap), far below a SAT mixture's fit error (1.5-7 % L1); the smooth part is
+           evaluated exactly at the output texels, cube texels included (no resampling).
+``brute``  rough lobes with a larger tail (Phong r >= 0.7): the residual by brute force over
+           64-texel faces (no SAT).
 
 Resolution of level k: ``N_k = N / 2^m``, the smallest with texel angle at the face centre
 ``4 / N_k <= theta_50 / 4`` (four texels across the lobe's median radius), at least 16.
@@ -44,6 +50,7 @@ import numpy as np
 
 from satbake import paraboloid as pb
 from satbake.diffuse import (
+    DETAIL_SH_ORDER,
     Environment,
     band_index,
     bilinear,
@@ -56,6 +63,7 @@ from satbake.diffuse import (
 )
 from satbake.lobes import Lobe, Mixture, ignore_underflow, mixture
 from satbake.sat import EncodingPlan, SatTable, lattice_weights, plan_encoding
+from satbake.sh import sh_evaluate_cube
 
 __all__ = [
     "CHAIN_METHODS",
@@ -68,7 +76,7 @@ __all__ = [
     "sat_filter",
 ]
 
-CHAIN_METHODS = ("face", "sat", "brute", "paper")
+CHAIN_METHODS = ("face", "sat", "sh", "brute", "paper")
 OUTPUT_PADDING = 1
 MIN_LEVEL_SIZE = 16
 LIGHT_BIN_MIN = 128  # lights are merged per texel of a max(N_k, 128) face (centroid kept)
@@ -77,6 +85,7 @@ LIGHT_BIN_MIN = 128  # lights are merged per texel of a max(N_k, 128) face (cent
 TABLE_PRECISION = 1e-4
 MIN_SAT_LEVEL_SIZE = 64  # plan_levels: the floor of a sat level's face size
 BRUTE_ROUGHNESS = 0.7  # levels at or above this roughness are brute-forced (a 64^2 residual)
+SH_TAIL = 3e-3  # plan_levels: a level is "sh" when its lobe's L1 mass above band 32 is below this
 _MAX_CONE = 0.95 * math.pi  # beta + theta cap of the width mapping
 
 
@@ -98,6 +107,19 @@ def roughness_levels(
 QUALITY_TEXELS = {"default": 4, "draft": 2}  # face-centre texels across a lobe's median radius
 
 
+def _auto_method(lobe: Lobe, brute_roughness: float) -> str:
+    if lobe.is_delta:
+        return "face"
+    if lobe.sh_tail(DETAIL_SH_ORDER) <= SH_TAIL:
+        return "sh"
+    return "brute" if lobe.roughness >= brute_roughness else "sat"
+
+
+def _prefiltered_sh(env: Environment, lobe: Lobe) -> np.ndarray:
+    """The residual's SH prefiltered by the lobe: ``Lambda_l c_lm``."""
+    return np.asarray(env.sh * lobe.funk_hecke(env.lmax)[band_index(env.lmax)][:, None])
+
+
 def level_size(lobe: Lobe, base_size: int, texels: int = 4) -> int:
     """``N_k``: ``base_size / 2^m``, the smallest with ``4 / N_k <= theta_50 / texels``, >= 16
     (``4 / N`` radians: a face-centre texel)."""
@@ -112,7 +134,7 @@ def level_size(lobe: Lobe, base_size: int, texels: int = 4) -> int:
 
 @dataclass(frozen=True)
 class LevelSpec:
-    """One chain level: index, lobe, output size N_k, method (face / sat / brute / paper)."""
+    """One chain level: index, lobe, output size N_k, method (face / sat / sh / brute / paper)."""
 
     index: int
     lobe: Lobe
@@ -134,7 +156,9 @@ def plan_levels(
 ) -> list[LevelSpec]:
     """One :class:`LevelSpec` per roughness (sizes non-increasing along the chain).
 
-    ``chain_method`` ``auto``: ``face`` / ``sat`` / ``brute`` by roughness; ``paper``: every
+    ``chain_method`` ``auto``: ``face`` for r = 0; ``sh`` when the lobe's tail above the SH
+    bands is below :data:`SH_TAIL`; else ``brute`` from ``brute_roughness`` on, ``sat`` below
+    it.  ``paper``: every
     filtered level by the paper's single variance-matched tent (kept as the baseline).
     ``quality``: :data:`QUALITY_TEXELS`.  ``sat`` levels are at least
     :data:`MIN_SAT_LEVEL_SIZE` texels (or the base size): their smooth + detail part is
@@ -147,7 +171,7 @@ def plan_levels(
     for k, r in enumerate(roughness):
         lobe = Lobe(lobe_kind, r)
         size = min(previous, level_size(lobe, base_size, texels))
-        method = "face" if lobe.is_delta else ("brute" if r >= brute_roughness else "sat")
+        method = _auto_method(lobe, brute_roughness)
         if method == "sat":
             while size < MIN_SAT_LEVEL_SIZE and 2 * size <= min(previous, base_size):
                 size *= 2
@@ -156,6 +180,46 @@ def plan_levels(
         specs.append(LevelSpec(k, lobe, size, method))
         previous = size if k else previous
     return specs
+
+
+MAX_LIGHTS = 1024  # light extraction on N-texel faces (satbake.diffuse.decompose)
+WORKING_OVERSAMPLE = 2  # working_face_size: faces this many times the finest filtered level
+_CUBE_ONLY_OUTPUTS = frozenset({"chain", "irradiance", "sh"})
+
+
+def working_face_size(settings: Any, base_size: int) -> int:
+    """Face size to resample the probe to for ``settings``: ``base_size`` (N) unless nothing reads
+    N-texel faces.
+
+    A bake whose only outputs are cube chains (plus irradiance / SH) reads the probe at N only
+    through the cube level 0, which comes from the source itself; every other level works on
+    faces of its own N_k.  Its faces are then resampled at
+    ``WORKING_OVERSAMPLE x`` the finest filtered level (at least the 128-texel SH projection
+    grid, at most N): the lights are extracted, and each level's faces box-downsampled, from
+    those.  The levels' sizes are still planned from N.
+    """
+    if not set(settings.outputs) <= _CUBE_ONLY_OUTPUTS or "chain" not in settings.outputs:
+        return base_size
+    if "dual-paraboloid" in settings.chain_layouts:
+        return base_size
+    specs = plan_levels(
+        settings.lobe,
+        roughness_levels(settings.levels, settings.roughness),
+        base_size,
+        chain_method=settings.chain_method,
+        quality=settings.quality,
+    )
+    finest = max((spec.size for spec in specs if spec.method != "face"), default=0)
+    size = max(WORKING_OVERSAMPLE * finest, LIGHT_BIN_MIN)
+    if size >= base_size or base_size % size:
+        return base_size
+    return size
+
+
+def _max_lights(size: int, base_size: int) -> int:
+    """At most 1024 lights on N-texel faces, scaled by the texel count on smaller working faces
+    (the lights keep covering the same solid angle)."""
+    return max(64, round(MAX_LIGHTS * (size / base_size) ** 2))
 
 
 @dataclass
@@ -535,7 +599,7 @@ def compute_level(
     """
     size = spec.size
     info: dict[str, Any] = {"method": spec.method}
-    if not faces_needed and spec.method == "brute":
+    if not faces_needed and spec.method in ("brute", "sh"):
         lights = env.lights.binned(max(size, LIGHT_BIN_MIN)) if size < env.size else env.lights
         info["lights"] = lights.count
         level = Level(spec, np.zeros((2, 0, 0, 3), np.float32), OUTPUT_PADDING, info)
@@ -543,6 +607,8 @@ def compute_level(
         return level
     if spec.method == "face":
         faces = env.faces
+        if not faces_needed and size > env.size:  # reduced working faces: the cube comes from
+            return Level(spec, np.zeros((2, 0, 0, 3), np.float32), OUTPUT_PADDING, info)  # source
         if env.size == size:
             p0 = env.padding - OUTPUT_PADDING
             data = np.asarray(faces.data[:, p0 : p0 + size + 2, p0 : p0 + size + 2], np.float32)
@@ -564,10 +630,12 @@ def compute_level(
             np.concatenate([env.sh, env.sh * bands], axis=1), size, OUTPUT_PADDING
         )
         plain, smooth = both[..., :3], both[..., 3:]
+    if spec.method == "sh":
+        rest[:] = sh_evaluate_faces(_prefiltered_sh(env, lobe), size, OUTPUT_PADDING)
     for face in (pb.FRONT, pb.BACK):
         if spec.method == "brute":
             rest[face][computed] = brute_residual(env, dirs[face][computed], lobe)
-        else:
+        elif spec.method == "sat":
             assert plain is not None
             rest[face][computed] = smooth[face][computed]
     if spec.method == "sat":
@@ -577,7 +645,8 @@ def compute_level(
         detail = _detail_sat(env, spec, backend, encoding, plain, s, t, computed, info)
         for face in (pb.FRONT, pb.BACK):
             rest[face][computed] += detail[face]
-    _fill_outside(rest, computed, size)
+    if spec.method != "sh":  # (sh levels are exact at every texel, corners included)
+        _fill_outside(rest, computed, size)
     if faces_needed:
         lit = lights_term(lights, dirs, lobe)  # exact at every texel, corners included
         level = Level(spec, (rest + lit).astype(np.float32), OUTPUT_PADDING, info)
@@ -622,6 +691,8 @@ def level_cube(env: Environment, level: Level, size: int, source: Any = None) ->
     lit = lights_term(level.lights, dirs, level.spec.lobe)
     if method == "brute":
         rest = brute_residual(env, dirs, level.spec.lobe)
+    elif method == "sh":
+        rest = sh_evaluate_cube(_prefiltered_sh(env, level.spec.lobe), size)
     else:
         rest = cube.from_dual_paraboloid(level.rest, level.padding, size, 1).astype(np.float64)
     return np.ascontiguousarray(rest + lit, dtype=np.float32)
@@ -751,17 +822,22 @@ def bake_stage(
     backend: Any,
     attributes: dict[str, Any],
     source: Any = None,
+    base_size: int | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     """Write the ``chain``, ``irradiance`` and ``sh`` outputs of ``settings`` into ``folder``.
 
     ``source`` (the probe) makes the cube level 0 footprint averages of the source itself.
+    ``base_size``: the bake's face size N when ``faces`` are smaller working faces
+    (:func:`working_face_size`); levels and cube sizes are planned from it.
 
     Returns (manifest file entries, timings in seconds, extra manifest information).
     """
     from satbake.writers import background_writes
 
     with background_writes() as write:
-        return _bake_stage(folder, faces, settings, backend, attributes, source, write)
+        return _bake_stage(
+            folder, faces, settings, backend, attributes, source, write, base_size or faces.size
+        )
 
 
 def _bake_stage(
@@ -772,6 +848,7 @@ def _bake_stage(
     attributes: dict[str, Any],
     source: Any,
     write: Any,
+    base_size: int,
 ) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     from pathlib import Path
 
@@ -785,7 +862,7 @@ def _bake_stage(
     entries: list[dict[str, Any]] = []
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    env = decompose(faces, settings.light_threshold)
+    env = decompose(faces, settings.light_threshold, max_lights=_max_lights(faces.size, base_size))
     timings["decompose"] = time.perf_counter() - t0
     extra: dict[str, Any] = {
         "lights": {
@@ -801,7 +878,7 @@ def _bake_stage(
         specs = plan_levels(
             settings.lobe,
             rough,
-            faces.size,
+            base_size,
             chain_method=getattr(settings, "chain_method", "auto"),
             quality=getattr(settings, "quality", "default"),
         )
@@ -831,7 +908,7 @@ def _bake_stage(
                 write(write_exr, folder / f"{stem}_dp.exr", parts, compression)
                 entries += _entries("chain", f"{stem}_dp.exr", parts, fields)
             if "cube" in layouts:
-                size = cube_level_size(spec, cube.cube_size(faces.size))
+                size = cube_level_size(spec, cube.cube_size(base_size))
                 data = level_cube(env, level, size, source)
                 cfields = {
                     **fields,

@@ -1,4 +1,4 @@
-"""Spherical harmonics, bright-light extraction, the environment decomposition, and irradiance.
+"""Bright-light extraction, the environment decomposition, and irradiance.
 
 **Decomposition** (:func:`decompose`; shared by the chains and the irradiance).  The dual-paraboloid
 faces ``F`` (``conventions.md`` section 3) are split, texel by texel, into three exact parts::
@@ -20,10 +20,7 @@ Every part is linear and sums back to ``F`` exactly, so a constant probe gives a
 offset idea generalised to non-constant offsets (its future work; sat-math.md section 2.3): the SAT
 only filters what the analytic parts cannot.
 
-**SH basis**: real, orthonormal, no Condon-Shortley phase, polar axis world +Z, index
-``l^2 + l + m``; for l <= 2 exactly the polynomials of Sloan (2008) / three.js
-``SphericalHarmonics3`` evaluated on world (x, y, z): ``0.282095, 0.488603 y, 0.488603 z,
-0.488603 x, 1.092548 xy, 1.092548 yz, 0.315392 (3z^2 - 1), 1.092548 xz, 0.546274 (x^2 - y^2)``.
+**SH** (real, orthonormal, polar axis +Z): :mod:`satbake.sh`.
 
 **Irradiance** (reported as ``E / pi``, albedo-1 radiance), methods of :func:`irradiance`:
 
@@ -49,6 +46,14 @@ import numpy as np
 from satbake import paraboloid as pb
 from satbake.groundtruth import lobe_weight
 from satbake.lobes import Lobe, ignore_underflow
+from satbake.sh import (  # noqa: F401 - re-exported: SH used to live here
+    band_index,
+    sh_basis,
+    sh_evaluate,
+    sh_evaluate_faces,
+    sh_project,
+    sh_project_faces,
+)
 
 if TYPE_CHECKING:
     from satbake.paraboloid import Faces
@@ -70,214 +75,6 @@ DETAIL_SH_ORDER = 32  # lmax of the smooth part removed before SAT filtering (10
 BRUTE_SIZE = 64  # face size of the brute-force residual (texel 3.6 degrees at the face centre)
 PAPER_SIZE = 64  # face size of the paper's diffuse SAT lookup
 PAPER_SIGMA = 0.337  # clamped-cosine standard deviation in pole s-units (sat-math.md 8.1 / 9.2)
-
-
-# --------------------------------------------------------------------------------------------
-# Real spherical harmonics.
-
-
-def sh_basis(dirs: np.ndarray, lmax: int) -> np.ndarray:
-    """Real orthonormal SH ``[..., (lmax + 1)^2]`` of unit directions (module docstring basis)."""
-    d = np.asarray(dirs, dtype=np.float64)
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    out = np.empty((*d.shape[:-1], (lmax + 1) ** 2))
-    # P_l^m(z) sin^-m(theta) recursion folded into cos(m phi) sin^m, sin(m phi) sin^m polynomials:
-    # c_m + i s_m = (x + i y)^m.
-    cm = [np.ones_like(x)]
-    sm = [np.zeros_like(x)]
-    for _ in range(lmax):
-        cm.append(cm[-1] * x - sm[-1] * y)
-        sm.append(cm[-2] * y + sm[-1] * x)
-    # q[l][m] = P_l^m(z) / sin^m(theta) (associated Legendre without Condon-Shortley phase).
-    q: dict[tuple[int, int], np.ndarray] = {(0, 0): np.ones_like(z)}
-    for m in range(1, lmax + 1):
-        q[m, m] = q[m - 1, m - 1] * (2 * m - 1)
-    for m in range(lmax):
-        q[m + 1, m] = (2 * m + 1) * z * q[m, m]
-    for m in range(lmax + 1):
-        for l in range(m + 2, lmax + 1):
-            q[l, m] = ((2 * l - 1) * z * q[l - 1, m] - (l + m - 1) * q[l - 2, m]) / (l - m)
-    for l in range(lmax + 1):
-        for m in range(-l, l + 1):
-            am = abs(m)
-            k = math.sqrt(
-                (2 * l + 1) / (4 * math.pi) * math.factorial(l - am) / math.factorial(l + am)
-            )
-            if m == 0:
-                out[..., l * l + l] = k * q[l, 0]
-            elif m > 0:
-                out[..., l * l + l + m] = math.sqrt(2.0) * k * cm[am] * q[l, am]
-            else:
-                out[..., l * l + l + m] = math.sqrt(2.0) * k * sm[am] * q[l, am]
-    return out
-
-
-def band_index(lmax: int) -> np.ndarray:
-    """The band l of every SH coefficient index up to ``lmax``."""
-    return np.array([l for l in range(lmax + 1) for _ in range(2 * l + 1)])
-
-
-def sh_project(
-    dirs: np.ndarray, solid_angle: np.ndarray, values: np.ndarray, lmax: int
-) -> np.ndarray:
-    """``c_lm = sum Y_lm(d) v Omega`` ``[(lmax + 1)^2, C]`` over points (numba, any lmax)."""
-    d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
-    v = np.asarray(values, dtype=np.float64)
-    v = v.reshape(d.shape[0], -1) * np.asarray(solid_angle, dtype=np.float64).reshape(-1, 1)
-    blocks = 64
-    partial = np.zeros((blocks, (lmax + 1) ** 2, v.shape[1]))
-    _sh_project_kernel(d, np.ascontiguousarray(v), lmax, partial)
-    return np.asarray(partial.sum(axis=0))
-
-
-@numba.njit(cache=True)
-def _sh_norms(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
-    """``K_lm`` (times sqrt 2 for m != 0) for l, m >= 0, ``[lmax + 1, lmax + 1]``."""
-    out = np.zeros((lmax + 1, lmax + 1))
-    for l in range(lmax + 1):
-        for m in range(l + 1):
-            ratio = 1.0
-            for k in range(l - m + 1, l + m + 1):
-                ratio /= k
-            out[l, m] = math.sqrt((2 * l + 1) / (4.0 * math.pi) * ratio)
-            if m > 0:
-                out[l, m] *= math.sqrt(2.0)
-    return out
-
-
-@numba.njit(cache=True)
-def _sh_recurrence(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
-    """``[2, lmax + 1, lmax + 1]``: ``(2l - 1) / (l - m)`` and ``(l + m - 1) / (l - m)``, the
-    factors of ``P_l^m = a z P_(l-1)^m - b P_(l-2)^m`` (multiplications instead of divisions)."""
-    out = np.zeros((2, lmax + 1, lmax + 1))
-    for l in range(lmax + 1):
-        for m in range(l):
-            out[0, l, m] = (2 * l - 1) / (l - m)
-            out[1, l, m] = (l + m - 1) / (l - m)
-    return out
-
-
-@numba.njit(cache=True, inline="always")
-def _sh_basis_at(
-    x: float, y: float, z: float, norms: np.ndarray, rec: np.ndarray, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``out[l^2 + l + m] = Y_lm(x, y, z)`` for l <= lmax (the basis of :func:`sh_basis`):
-    cos / sin (m phi) by the angle-addition recurrence, P_l^m by :func:`_sh_recurrence`."""
-    lmax = norms.shape[0] - 1
-    cm, sm = 1.0, 0.0  # cos(m phi) sin^m(theta), sin(m phi) sin^m(theta) at m
-    pmm = 1.0
-    for m in range(lmax + 1):
-        if m > 0:
-            cm, sm = cm * x - sm * y, cm * y + sm * x
-            pmm *= 2 * m - 1
-        p_prev = 0.0
-        p = pmm
-        for l in range(m, lmax + 1):
-            if l == m + 1:
-                p_prev, p = p, (2 * m + 1) * z * pmm
-            elif l > m + 1:
-                p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
-            base = l * l + l
-            if m == 0:
-                out[base] = norms[l, 0] * p
-            else:
-                out[base + m] = norms[l, m] * cm * p
-                out[base - m] = norms[l, m] * sm * p
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_eval_kernel(
-    dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])``, in blocks of 256 points (one basis buffer
-    per block; the coefficients transposed so each channel's dot product is contiguous)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    count, channels = dirs.shape[0], coeffs.shape[1]
-    by_channel = np.ascontiguousarray(coeffs.T)
-    for b in numba.prange((count + 255) // 256):
-        basis = np.empty(coeffs.shape[0])
-        for q in range(b * 256, min(count, b * 256 + 256)):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for c in range(channels):
-                acc = 0.0
-                for k in range(basis.shape[0]):
-                    acc += by_channel[c, k] * basis[k]
-                out[q, c] = acc
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_project_kernel(
-    dirs: np.ndarray, values: np.ndarray, lmax: int, partial: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``partial[b] = sum over block b of Y_lm(d) values`` (summed by the caller)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    channels = values.shape[1]
-    blocks = partial.shape[0]
-    count = dirs.shape[0]
-    for b in numba.prange(blocks):
-        basis = np.empty(partial.shape[1])
-        for q in range(b * count // blocks, (b + 1) * count // blocks):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for k in range(basis.shape[0]):
-                for c in range(channels):
-                    partial[b, k, c] += basis[k] * values[q, c]
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_eval_faces_kernel(
-    dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """SH at front-face directions ``d`` and their back-face twins ``(x, -y, z)`` at once.
-
-    The twins share z and x, so P_l^m and cos(m phi) terms agree and the sin(m phi) terms
-    change sign: ``out[0] = A + B``, ``out[1] = A - B`` (A: the m >= 0 terms, B: m < 0).
-    """
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    count, channels, size = dirs.shape[0], coeffs.shape[1], coeffs.shape[0]
-    by_channel = np.ascontiguousarray(coeffs.T)
-    sine = np.zeros((channels, size))  # the coefficients of the m < 0 (sin) terms only
-    for l in range(lmax + 1):
-        for m in range(1, l + 1):
-            sine[:, l * l + l - m] = by_channel[:, l * l + l - m]
-    for b in numba.prange((count + 255) // 256):
-        basis = np.empty(size)
-        for q in range(b * 256, min(count, b * 256 + 256)):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for c in range(channels):
-                total = 0.0
-                odd = 0.0
-                for k in range(size):
-                    total += by_channel[c, k] * basis[k]
-                    odd += sine[c, k] * basis[k]
-                out[0, q, c] = total
-                out[1, q, c] = total - 2.0 * odd
-
-
-def sh_evaluate_faces(coeffs: np.ndarray, size: int, padding: int) -> np.ndarray:
-    """SH ``[2, M, M, C]`` at every texel centre of both dual-paraboloid faces (one pass)."""
-    lmax = math.isqrt(coeffs.shape[0]) - 1
-    c = pb.coordinates(size, padding)
-    t, s = np.meshgrid(c, c, indexing="ij")
-    front = np.ascontiguousarray(pb.face_to_dir(pb.FRONT, s, t).reshape(-1, 3))
-    out = np.empty((2, front.shape[0], coeffs.shape[1]))
-    _sh_eval_faces_kernel(front, np.ascontiguousarray(coeffs, dtype=np.float64), lmax, out)
-    return out.reshape(2, c.size, c.size, coeffs.shape[1])
-
-
-def sh_evaluate(
-    coeffs: np.ndarray, dirs: np.ndarray, bands: np.ndarray | None = None
-) -> np.ndarray:
-    """``sum_lm Lambda_l c_lm Y_lm(d)`` ``[..., C]``; ``bands`` = Lambda_l (default all 1)."""
-    lmax = math.isqrt(coeffs.shape[0]) - 1
-    weighted = coeffs if bands is None else coeffs * bands[band_index(lmax)][:, None]
-    d = np.asarray(dirs, dtype=np.float64)
-    flat = np.ascontiguousarray(d.reshape(-1, 3))
-    out = np.empty((flat.shape[0], coeffs.shape[1]))
-    _sh_eval_kernel(flat, np.ascontiguousarray(weighted, dtype=np.float64), lmax, out)
-    return out.reshape((*d.shape[:-1], coeffs.shape[1]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -508,11 +305,12 @@ def decompose(
         )
     residual = np.empty(data.shape)
     _cap_residual(data, lum, cap, residual)
-    _, _, dirs = face_grid(faces.size, faces.padding)
     bright = inside & (lum > cap)
+    face, row, col = np.nonzero(bright)
+    c = pb.coordinates(faces.size, faces.padding)
     excess = data[bright].astype(np.float64) - residual[bright]
     lights = Lights(
-        np.ascontiguousarray(dirs[bright]),
+        np.ascontiguousarray(pb.face_to_dir(face, c[col], c[row]).reshape(-1, 3)),
         np.ascontiguousarray(excess * np.broadcast_to(disc, lum.shape)[bright][:, None]),
     )
     # SH of the residual from a 128-texel downsample (the SH of a 128^2 face is exact to l = 8
@@ -521,13 +319,16 @@ def decompose(
     while faces.size % small:
         small //= 2
     low = downsample(residual, faces.size, faces.padding, small)
-    _, _, low_dirs = face_grid(small, 0)
     low_disc = pb.disc_solid_angles(small, 0)
     # Project the residual minus its exact mean and put the mean into c_00 by hand: a constant
     # then has exactly no l > 0 content (the quadrature would alias ~1e-4 of it into them).
     res_mean = np.einsum("fjic,ji->c", residual, disc) / (4.0 * math.pi)
-    omega = np.broadcast_to(low_disc, low.shape[:3])
-    sh = sh_project(low_dirs, omega, low - res_mean, lmax)
+    if small % 2 == 0:
+        sh = sh_project_faces(low - res_mean, low_disc, lmax)
+    else:
+        _, _, low_dirs = face_grid(small, 0)
+        omega = np.broadcast_to(low_disc, low.shape[:3])
+        sh = sh_project(low_dirs, omega, low - res_mean, lmax)
     sh[0] = res_mean * math.sqrt(4.0 * math.pi)
     return Environment(faces, residual, lights, cap, sh, mean)
 

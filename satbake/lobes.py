@@ -86,6 +86,22 @@ def _quadrature(points: int = 400) -> tuple[np.ndarray, np.ndarray]:
     return theta, weight
 
 
+@lru_cache(maxsize=256)
+def _sh_tail(kind: str, roughness: float, lmax: int) -> float:
+    """:meth:`Lobe.sh_tail`: the lobe's own quadrature on ``[0, pi / 2]`` (where it lives) and a
+    Gauss-Legendre rule in ``c`` on ``[-1, 0]`` (where only the series is non-zero)."""
+    lobe = Lobe(kind, roughness)
+    theta, weight = _quadrature(400)
+    upper_c = np.cos(theta)
+    x, w = np.polynomial.legendre.leggauss(400)
+    lower_c, lower_w = 0.5 * (x - 1.0), 0.5 * w  # c in [-1, 0], weights of dc
+    density = lobe.weight(upper_c) / (2.0 * math.pi * float(lobe.weight(upper_c) @ weight))
+    coef = (2.0 * np.arange(lmax + 1) + 1.0) / (4.0 * math.pi) * lobe.funk_hecke(lmax)
+    upper = np.abs(density - np.polynomial.legendre.legval(upper_c, coef)) @ weight
+    lower = np.abs(np.polynomial.legendre.legval(lower_c, coef)) @ lower_w
+    return float(2.0 * math.pi * (upper + lower))
+
+
 @dataclass(frozen=True)
 class Lobe:
     """A prefiltering lobe: ``kind`` in :data:`LOBES`, perceptual ``roughness`` in [0, 1]."""
@@ -196,6 +212,16 @@ class Lobe:
             p_prev, p = p, ((2 * l - 1) * c * p - (l - 1) * p_prev) / l
             out[l] = float(mass @ p / mass.sum())
         return out
+
+    @ignore_underflow
+    def sh_tail(self, lmax: int) -> float:
+        """``int |f - f_lmax| dOmega``: the L1 norm of the part of the normalised lobe ``f`` above
+        band ``lmax`` (``f_lmax`` = its Funk-Hecke series to ``lmax``).  Prefiltering a signal
+        ``D`` by the lobe's bands above ``lmax`` is off by at most ``sh_tail x max |D|``: the bound
+        behind the chain's ``sh`` levels (satbake.chain).  1 for a delta."""
+        if self.is_delta:
+            return 1.0
+        return _sh_tail(self.kind, self.roughness, lmax)
 
     def label(self) -> str:
         return f"{self.kind} r={self.roughness:.3f}"

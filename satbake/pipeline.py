@@ -173,8 +173,13 @@ def _bake(
     timings["load"] = time.perf_counter() - start
 
     size, padding, max_width = face_layout(probe, config)
+    work_size = size
+    if "chain" in config.outputs:  # (satbake.chain imports numba: only when it is used)
+        from satbake.chain import working_face_size
+
+        work_size = working_face_size(config, size)
     t0 = time.perf_counter()
-    faces = to_dual_paraboloid(probe, size, padding, config.supersample)
+    faces = to_dual_paraboloid(probe, work_size, padding, config.supersample)
     timings["faces"] = time.perf_counter() - t0
 
     tables: dict[tuple[int, int], SatTable] = {}
@@ -206,7 +211,13 @@ def _bake(
                 if backend_info["name"] == "none":
                     backend_info = {"name": backend.name, "device": backend.device()}
                 entries, stage_timings, prefilter = bake_stage(
-                    staging, faces, config, backend, _common_attributes(probe, faces), probe
+                    staging,
+                    faces,
+                    config,
+                    backend,
+                    _common_attributes(probe, faces, size),
+                    probe,
+                    base_size=size,
                 )
             files += entries
             timings.update(stage_timings)
@@ -214,6 +225,9 @@ def _bake(
         engine = _engine_outputs(staging, config, faces, files, timings)
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
+        if faces.size != size:  # cube-only chain: smaller working faces (chain.working_face_size)
+            manifest["face_size"] = size
+            manifest["working_face_size"] = faces.size
         manifest["skipped"] += engine["skipped"]
         manifest.update(engine["extra"])
         manifest["input"]["path"] = name
@@ -255,11 +269,11 @@ def _engine_outputs(
     return {"skipped": skipped, "extra": extra}
 
 
-def _common_attributes(probe: Probe, faces: Faces) -> dict[str, Any]:
+def _common_attributes(probe: Probe, faces: Faces, size: int | None = None) -> dict[str, Any]:
     return {
         "convention": CONVENTION,
         "working_space": probe.working_space,
-        "face_size": faces.size,
+        "face_size": size or faces.size,
         "padding": faces.padding,
     }
 

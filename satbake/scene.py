@@ -19,7 +19,7 @@ Rules (``docs/pipeline.md`` "Skipping what a scene does not need"):
 * **Diffuse irradiance** (outputs ``irradiance``, ``sh``) is needed when any material is not fully
   metallic: ``metallicFactor`` times the B channel range goes below 1.
 * **SAT orders**: each chain level builds only the tables its filter reads: none for roughness 0
-  (a copy of the faces) or the brute-forced roughest levels, the orders of the lobe's kernel
+  (a copy of the faces), the wide lobes' ``sh`` levels or the brute-forced ones, the orders of the lobe's kernel
   mixture (``satbake.lobes``, orders 2 and 3) otherwise; a skipped level's tables are not built.
   The ``sat`` output (tables for the engine) is the target's choice and is never narrowed.  The
   manifest's ``scene`` entry lists each kept level with its method and orders.
@@ -168,7 +168,8 @@ def chain_levels(settings: Settings) -> tuple[float, ...]:
 def chain_orders(settings: Settings, roughness: float) -> tuple[str, tuple[int, ...]]:
     """(method, SAT orders) of the chain level at ``roughness`` (:func:`satbake.chain.plan_levels`).
 
-    ``face`` (roughness 0: a copy of the faces) and ``brute`` (the roughest levels) read no table;
+    ``face`` (roughness 0: a copy of the faces), ``sh`` (wide lobes: SH + lights) and ``brute``
+    (rough Phong) read no table;
     a ``sat`` level reads the orders of its lobe's fitted kernel mixture (``satbake.lobes``).
     """
     from satbake.chain import plan_levels

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from satbake import backends, cube
+from satbake import backends, chain, cube
 from satbake import groundtruth as gt
 from satbake import paraboloid as pb
 from satbake import projections as proj
@@ -177,7 +177,14 @@ def test_default_levels_are_gltf_style():
 def test_plan_levels_sizes_and_methods():
     """Level 0 is the face at N; sizes shrink with roughness, stay powers of two dividing N."""
     specs = plan_levels("ggx", roughness_levels(6), 512)
-    assert [s.method for s in specs] == ["face", "sat", "sat", "sat", "brute", "brute"]
+    # GGX r >= 0.4 keeps < SH_TAIL of its mass above band 32 (0.08 % at 0.4, 0.28 % at 1.0):
+    # those levels are the SH + lights alone; only r = 0.2 needs the SATs.
+    assert [s.method for s in specs] == ["face", "sat", "sh", "sh", "sh", "sh"]
+    phong = plan_levels("phong", roughness_levels(6), 512)
+    assert [s.method for s in phong] == ["face", "sat", "sh", "sh", "brute", "brute"]
+    for spec in specs[1:] + phong[1:]:
+        tail = spec.lobe.sh_tail(32)
+        assert (spec.method == "sh") == (tail <= chain.SH_TAIL), (spec, tail)
     sizes = [s.size for s in specs]
     assert sizes[0] == 512 and sizes == sorted(sizes, reverse=True)
     assert all(512 % n == 0 and n >= 16 for n in sizes)
@@ -188,21 +195,30 @@ def test_plan_levels_sizes_and_methods():
         "face",
         "paper",
     ]
-    # SAT levels keep at least MIN_SAT_LEVEL_SIZE texels (here r = 0.6 would be 32 by the rule).
-    assert level_size(Lobe("ggx", 0.6), 512) == 32 and sizes[3] == 64
+    # SAT levels keep at least MIN_SAT_LEVEL_SIZE texels (here r = 0.6 would be 32 by the rule),
+    # sh levels (exact at every texel, no interpolated detail) do not.
+    assert level_size(Lobe("ggx", 0.6), 512) == 32 and sizes[3] == 32
+
+
+def test_sat_levels_keep_the_size_floor(monkeypatch):
+    """With the sh method off (SH_TAIL 0) GGX r = 0.4-0.6 are sat levels, held at 64 texels."""
+    monkeypatch.setattr(chain, "SH_TAIL", 0.0)
+    specs = plan_levels("ggx", roughness_levels(6), 512)
+    assert [s.method for s in specs] == ["face", "sat", "sat", "sat", "brute", "brute"]
+    assert [s.size for s in specs][:4] == [512, 256, 64, 64]
 
 
 def test_draft_quality_halves_only_the_narrow_levels():
-    """draft: two texels across the median radius (docs/chains.md): r = 0.2 drops from 256 to
-    128 texels at N = 512; the 64-texel SAT floor holds r = 0.4 and 0.6 where they were."""
+    """draft: two texels across the median radius (docs/chains.md): every level halves (r = 0.2
+    from 256 to 128 texels at N = 512); the methods stay."""
     rough = roughness_levels(6)
     default = plan_levels("ggx", rough, 512)
     draft = plan_levels("ggx", rough, 512, quality="draft")
     assert [s.method for s in draft] == [s.method for s in default]
-    assert [s.size for s in default][:4] == [512, 256, 64, 64]
-    assert [s.size for s in draft][:4] == [512, 128, 64, 64]
+    assert [s.size for s in default][:4] == [512, 256, 64, 32]
+    assert [s.size for s in draft][:4] == [512, 128, 32, 16]
     for spec in draft[1:]:
-        assert 4.0 / spec.size <= spec.lobe.cone(0.5) / 2 or spec.size in (16, 64)
+        assert 4.0 / spec.size <= spec.lobe.cone(0.5) / 2 or spec.size == 16
     with pytest.raises(KeyError):
         plan_levels("ggx", rough, 512, quality="fastest")
 
@@ -250,7 +266,7 @@ def test_cube_only_chains_skip_face_work_but_not_its_result(cpu):
     specs = plan_levels("ggx", roughness_levels(6), 64)
     full = build_chain(env, specs, cpu)
     lean = build_chain(env, specs, cpu, faces_needed=False)
-    assert {lv.spec.method for lv in lean} == {"face", "sat", "brute"}
+    assert {lv.spec.method for lv in lean} == {"face", "sat", "sh"}
     for a, b in zip(full, lean, strict=True):
         size = cube.cube_size(a.size)
         assert np.array_equal(level_cube(env, a, size), level_cube(env, b, size)), a.spec

@@ -120,3 +120,19 @@ def test_mixture_scales_with_the_lobe():
     assert np.allclose([c.width for c in a.components], [c.width * ratio for c in b.components])
     with pytest.raises(ValueError):
         mixture(Lobe("ggx", 0.0))
+
+
+@pytest.mark.parametrize(("kind", "r"), [("ggx", 0.4), ("ggx", 1.0), ("phong", 0.8)])
+def test_sh_tail_is_the_l1_norm_above_the_bands(kind, r):
+    """Against an independent midpoint rule in theta over the whole sphere (200 000 intervals;
+    its error on these smooth integrands is far below the 1 % asked)."""
+    lobe = Lobe(kind, r)
+    theta = (np.arange(200_000) + 0.5) * np.pi / 200_000
+    c = np.cos(theta)
+    d_omega = 2 * np.pi * np.sin(theta) * np.pi / 200_000
+    w = lobe.weight(c)
+    density = w / (w @ d_omega)
+    coef = (2 * np.arange(33) + 1) / (4 * np.pi) * lobe.funk_hecke(32)
+    want = np.abs(density - np.polynomial.legendre.legval(c, coef)) @ d_omega
+    assert lobe.sh_tail(32) == pytest.approx(want, rel=1e-2)
+    assert Lobe(kind, 0.05).sh_tail(32) > 0.5  # a narrow lobe lives mostly above band 32

@@ -152,12 +152,12 @@ def test_plan_skips_levels_and_diffuse_and_says_why(tmp_path):
     }
     assert "fully metallic" in whats["irradiance"]
     assert "0.3" in whats["chain level roughness 1"]
-    assert "brute" in whats["chain level roughness 0.75"]  # the roughest levels read no SAT
+    assert "sh: no SAT" in whats["chain level roughness 0.75"]  # wide lobes read no SAT
     assert "a copy of the faces" in whats["chain level roughness 0"]
     decision = needs.decision(narrowed)
     assert [(lv["roughness"], lv["method"]) for lv in decision["chain_levels"]] == [
         (0.25, "sat"),
-        (0.5, "sat"),
+        (0.5, "sh"),
     ]
     assert decision["orders_read_by_chain"] == [2, 3]
     print(f"\nkept levels {narrowed.roughness} of {GRID}; skipped {len(skipped)}: {sorted(whats)}")
@@ -207,7 +207,7 @@ def builds(monkeypatch):
 
 
 def test_scene_skipping_does_less_work_counted_in_backend_calls_and_levels(tmp_path, builds):
-    """Brushed metal (r = 0.5, metallic): 1 of 5 levels, no irradiance, no SH, half the tables."""
+    """Brushed metal (r = 0.5, metallic): 1 of 5 levels, no irradiance, no SH, no tables."""
     settings = chain_settings(chain_layouts=("dual-paraboloid",))
     path = build_scene(tmp_path / "s.glb", [Mat("brushed", 0.5, 1.0)])
     bake(EXAMPLE_PROBE, tmp_path / "warm", settings=settings)  # compile the chain's kernels first
@@ -223,10 +223,11 @@ def test_scene_skipping_does_less_work_counted_in_backend_calls_and_levels(tmp_p
     assert [e["roughness"] for e in full["prefilter"]["chain"]] == list(GRID)
     assert [e["roughness"] for e in lean["prefilter"]["chain"]] == [0.5]
     assert "irradiance" not in roles and "sh" not in roles
-    # SAT levels 0.25 and 0.5 (0 is the face, 0.75 and 1 are brute): 2 faces x orders 2, 3 each
-    assert full_builds == 2 * 2 * 2 and lean_builds == 1 * 2 * 2, (full_builds, lean_builds)
+    # The one SAT level is 0.25 (0 is the face, 0.5-1 are sh levels): 2 faces x orders 2, 3;
+    # the kept 0.5 level is SH + lights only and builds none.
+    assert full_builds == 1 * 2 * 2 and lean_builds == 0, (full_builds, lean_builds)
     assert {s["what"] for s in lean["skipped"]} >= {"irradiance", "sh", "chain level roughness 1"}
-    assert lean["scene"]["orders_read_by_chain"] == [2, 3]
+    assert lean["scene"]["orders_read_by_chain"] == []
     print(
         f"\nfull bake: 5 levels + irradiance + SH, {full_builds} table builds, {t_full:.2f} s; "
         f"brushed-metal scene: 1 level, {lean_builds} table builds, {t_lean:.2f} s "
