@@ -823,18 +823,31 @@ def bake_stage(
     attributes: dict[str, Any],
     source: Any = None,
     base_size: int | None = None,
+    written: dict[str, dict[str, np.ndarray]] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     """Write the ``chain``, ``irradiance`` and ``sh`` outputs of ``settings`` into ``folder``.
 
     ``source`` (the probe) makes the cube level 0 footprint averages of the source itself.
     ``base_size``: the bake's face size N when ``faces`` are smaller working faces
-    (:func:`working_face_size`); levels and cube sizes are planned from it.
+    (:func:`working_face_size`); levels and cube sizes are planned from it.  ``written``, when
+    given, receives every EXR's arrays (file name -> part -> float32 array, exactly what the file
+    holds) so later stages need not read them back.
 
     Returns (manifest file entries, timings in seconds, extra manifest information).
     """
+    from pathlib import Path
+
     from satbake.writers import background_writes
 
-    with background_writes() as write:
+    with background_writes() as write_in_background:
+
+        def write(name: str, parts: list[tuple[str, np.ndarray, dict[str, Any]]]) -> None:
+            from satbake.writers import write_exr
+
+            write_in_background(write_exr, Path(folder) / name, parts, settings.exr_compression)
+            if written is not None:
+                written[name] = {part: data for part, data, _ in parts}
+
         return _bake_stage(
             folder, faces, settings, backend, attributes, source, write, base_size or faces.size
         )
@@ -854,7 +867,7 @@ def _bake_stage(
 
     from satbake import cube
     from satbake.diffuse import decompose, irradiance, sh_json
-    from satbake.writers import write_exr, write_json
+    from satbake.writers import write_json
 
     folder = Path(folder)
     outputs = set(settings.outputs)
@@ -871,7 +884,6 @@ def _bake_stage(
             "threshold": settings.light_threshold,
         },
     }
-    compression = settings.exr_compression
     if "chain" in outputs:
         t0 = time.perf_counter()
         rough = roughness_levels(settings.levels, settings.roughness)
@@ -905,7 +917,7 @@ def _bake_stage(
             stem = f"chain_{spec.lobe.kind}_{spec.index:02d}"
             if "dual-paraboloid" in layouts:
                 parts = _dp_parts(level.faces, {**attributes, **fields})
-                write(write_exr, folder / f"{stem}_dp.exr", parts, compression)
+                write(f"{stem}_dp.exr", parts)
                 entries += _entries("chain", f"{stem}_dp.exr", parts, fields)
             if "cube" in layouts:
                 size = cube_level_size(spec, cube.cube_size(base_size))
@@ -918,7 +930,7 @@ def _bake_stage(
                     "convention": "GL cube-map addressing (OpenGL 4.6 table 8.19)",
                 }
                 parts = _cube_parts(data, {**attributes, **cfields})
-                write(write_exr, folder / f"{stem}_cube.exr", parts, compression)
+                write(f"{stem}_cube.exr", parts)
                 entries += _entries("chain", f"{stem}_cube.exr", parts, cfields)
         timings["chain_write"] = time.perf_counter() - t0
     if "irradiance" in outputs:
@@ -936,14 +948,14 @@ def _bake_stage(
                 "padding": OUTPUT_PADDING,
             }
             parts = _dp_parts(data, {**attributes, **dfields})
-            write(write_exr, folder / "irradiance_dp.exr", parts, compression)
+            write("irradiance_dp.exr", parts)
             entries += _entries("irradiance", "irradiance_dp.exr", parts, dfields)
         if "cube" in layouts:
             size = cube.cube_size(IRRADIANCE_SIZE)
             data = irradiance(env, cube.texel_directions(size), method, backend, settings.encoding)
             cfields = {**fields, "layout": "cube", "size": size, "padding": 0}
             parts = _cube_parts(data, {**attributes, **cfields})
-            write(write_exr, folder / "irradiance_cube.exr", parts, compression)
+            write("irradiance_cube.exr", parts)
             entries += _entries("irradiance", "irradiance_cube.exr", parts, cfields)
         timings["irradiance"] = time.perf_counter() - t0
     if "sh" in outputs:

@@ -36,16 +36,31 @@ def _cube_block_average(faces: np.ndarray, factor: int) -> np.ndarray:
     return np.asarray(total / w.sum(axis=(1, 3))[None, :, :, None], dtype=np.float32)
 
 
-def _read_faces(folder: Path, entries: list[dict[str, Any]], names: tuple[str, ...]) -> np.ndarray:
+Written = dict[str, dict[str, np.ndarray]]  # file name -> part -> the array the EXR holds
+
+
+def _read_faces(
+    folder: Path, entries: list[dict[str, Any]], names: tuple[str, ...], written: Written
+) -> np.ndarray:
+    """The faces of one EXR's ``entries`` in ``names`` order: from ``written`` when the bake
+    handed its arrays over, else read back from the file."""
     from satbake.writers import read_exr_parts
 
-    parts = read_exr_parts(folder / entries[0]["path"])
-    by_face = {e["face"]: parts[e["part"]][0] for e in entries}
+    name = entries[0]["path"]
+    if name in written:
+        by_face = {e["face"]: written[name][e["part"]] for e in entries}
+    else:
+        parts = read_exr_parts(folder / name)
+        by_face = {e["face"]: parts[e["part"]][0] for e in entries}
     return np.stack([np.asarray(by_face[name], dtype=np.float32) for name in names])
 
 
 def _cube_level(
-    folder: Path, cube_entries: list[dict[str, Any]], dp_entries: list[dict[str, Any]], size: int
+    folder: Path,
+    cube_entries: list[dict[str, Any]],
+    dp_entries: list[dict[str, Any]],
+    size: int,
+    written: Written,
 ) -> tuple[np.ndarray, str]:
     """One level at mip size ``size``, and how it was made (its source and resampling)."""
     from satbake import cube
@@ -53,7 +68,7 @@ def _cube_level(
     from satbake.previews import cube_lookup
 
     if cube_entries:
-        faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES)
+        faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES, written)
         have = faces.shape[1]
         if have == size:
             return faces, f"{cube_entries[0]['path']} as written"
@@ -64,13 +79,13 @@ def _cube_level(
                 " (solid-angle weighted)",
             )
     if dp_entries:
-        dp = _read_faces(folder, dp_entries, pb.FACE_NAMES)
+        dp = _read_faces(folder, dp_entries, pb.FACE_NAMES, written)
         padding = int(dp_entries[0]["padding"])
         return (
             cube.from_dual_paraboloid(dp, padding, size, 1),
             f"{dp_entries[0]['path']} resampled bilinearly at the texel centres",
         )
-    faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES)
+    faces = _read_faces(folder, cube_entries, CUBE_FACE_NAMES, written)
     dirs = cube.texel_directions(size)
     values = cube_lookup(faces)(dirs.reshape(-1, 3)).reshape(6, size, size, 3)
     return values.astype(np.float32), f"{cube_entries[0]['path']} resampled bilinearly"
@@ -134,7 +149,11 @@ _TEXEL_FORMATS = {
 
 
 def _cube_outputs(
-    folder: Path, settings: Any, files: list[dict[str, Any]], skipped: list[dict[str, Any]]
+    folder: Path,
+    settings: Any,
+    files: list[dict[str, Any]],
+    skipped: list[dict[str, Any]],
+    written: Written,
 ) -> list[dict[str, Any]]:
     entries: list[dict[str, Any]] = []
     chain = _group(files, "chain")
@@ -161,7 +180,11 @@ def _cube_outputs(
             for k in indices:
                 size = max(1, base >> k)
                 data, source = _cube_level(
-                    folder, chain.get((k, "cube"), []), chain.get((k, "dual-paraboloid"), []), size
+                    folder,
+                    chain.get((k, "cube"), []),
+                    chain.get((k, "dual-paraboloid"), []),
+                    size,
+                    written,
                 )
                 entry = (chain.get((k, "cube")) or chain[k, "dual-paraboloid"])[0]
                 levels.append(data)
@@ -208,7 +231,7 @@ def _cube_outputs(
         size = (
             int(cube_entries[0]["size"]) if cube_entries else cube_size(int(dp_entries[0]["size"]))
         )
-        data, source = _cube_level(folder, cube_entries, dp_entries, size)
+        data, source = _cube_level(folder, cube_entries, dp_entries, size, written)
         full = _mip_chain([data])
         mips = [{"mip": 0, "size": size, "source": source}] + [
             {"mip": k, "size": int(full[k].shape[1]), "source": f"mip {k - 1} averaged 2x2"}
@@ -302,7 +325,7 @@ PREVIEW_HEIGHT = 128  # lat-long previews are 2H x H
 
 
 def _preview_outputs(
-    folder: Path, settings: Any, files: list[dict[str, Any]]
+    folder: Path, settings: Any, files: list[dict[str, Any]], written: Written
 ) -> list[dict[str, Any]]:
     from satbake.diffuse import lookup
     from satbake.manifest import file_entry
@@ -316,14 +339,14 @@ def _preview_outputs(
         for k in sorted({k for k, _ in group}):
             dp, cubes = group.get((k, "dual-paraboloid")), group.get((k, "cube"))
             if dp:
-                faces = _read_faces(folder, dp, pb.FACE_NAMES).astype(np.float64)
+                faces = _read_faces(folder, dp, pb.FACE_NAMES, written).astype(np.float64)
                 pad = int(dp[0]["padding"])
                 fn = (lambda f, p: lambda d: lookup(f, p, d))(faces, pad)
                 entry = dp[0]
             elif cubes:
                 from satbake.cube import CUBE_FACE_NAMES
 
-                fn = cube_lookup(_read_faces(folder, cubes, CUBE_FACE_NAMES))
+                fn = cube_lookup(_read_faces(folder, cubes, CUBE_FACE_NAMES, written))
                 entry = cubes[0]
             else:
                 continue
@@ -376,13 +399,18 @@ def _preview_outputs(
 
 
 def write_engine_outputs(
-    folder: str | Path, settings: Any, files: list[dict[str, Any]]
+    folder: str | Path,
+    settings: Any,
+    files: list[dict[str, Any]],
+    written: Written | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float], list[dict[str, Any]], dict[str, Any]]:
     """KTX2 / DDS cube maps, the BRDF LUT and previews into the staging ``folder``.
 
     Reads the chain / irradiance EXRs the bake has just written (``files`` are their manifest
-    entries).  Returns (manifest entries, timings, skipped, extra manifest information).
+    entries), or their arrays from ``written`` (file name -> part -> array) where the bake
+    handed them over.  Returns (manifest entries, timings, skipped, extra manifest information).
     """
+    written = written or {}
     folder = Path(folder)
     outputs = set(settings.outputs)
     entries: list[dict[str, Any]] = []
@@ -391,7 +419,7 @@ def write_engine_outputs(
     extra: dict[str, Any] = {}
     if {"ktx2", "dds"} & set(settings.formats):
         t0 = time.perf_counter()
-        entries += _cube_outputs(folder, settings, files, skipped)
+        entries += _cube_outputs(folder, settings, files, skipped, written)
         timings["cubemaps"] = time.perf_counter() - t0
     if "brdf_lut" in outputs:
         t0 = time.perf_counter()
@@ -401,6 +429,6 @@ def write_engine_outputs(
         timings["brdf_lut"] = time.perf_counter() - t0
     if "preview" in outputs:
         t0 = time.perf_counter()
-        entries += _preview_outputs(folder, settings, files)
+        entries += _preview_outputs(folder, settings, files, written)
         timings["preview"] = time.perf_counter() - t0
     return entries, timings, skipped, extra

@@ -203,6 +203,7 @@ def _bake(
             files += _write_tables(staging, order, tables, config)
         timings["write"] = time.perf_counter() - t0
         prefilter = None
+        written: dict[str, dict[str, np.ndarray]] = {}  # the chain stage's EXR arrays
         if {"chain", "irradiance", "sh"} & set(config.outputs):  # satbake.chain (docs/chains.md)
             from satbake.chain import bake_stage
 
@@ -218,11 +219,12 @@ def _bake(
                     _common_attributes(probe, faces, size),
                     probe,
                     base_size=size,
+                    written=written,
                 )
             files += entries
             timings.update(stage_timings)
             timings["prefilter"] = time.perf_counter() - t0
-        engine = _engine_outputs(staging, config, faces, files, timings)
+        engine = _engine_outputs(staging, config, faces, files, timings, written)
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
         if faces.size != size:  # cube-only chain: smaller working faces (chain.working_face_size)
@@ -249,13 +251,18 @@ def _bake(
 
 
 def _engine_outputs(
-    folder: Path, config: Settings, faces: Faces, files: list[dict[str, Any]], timings: dict
+    folder: Path,
+    config: Settings,
+    faces: Faces,
+    files: list[dict[str, Any]],
+    timings: dict,
+    written: dict[str, dict[str, np.ndarray]],
 ) -> dict[str, Any]:
     """KTX2 / DDS cubes, BRDF LUT, previews (satbake.runtime) and the runtime shader
     (satbake.shader) from what the bake wrote; appends their entries to ``files``."""
     from satbake.engine_outputs import write_engine_outputs
 
-    entries, stage_timings, skipped, extra = write_engine_outputs(folder, config, files)
+    entries, stage_timings, skipped, extra = write_engine_outputs(folder, config, files, written)
     files += entries
     timings.update(stage_timings)
     if "shader" in config.outputs:

@@ -19,8 +19,9 @@ Rules (``docs/pipeline.md`` "Skipping what a scene does not need"):
 * **Diffuse irradiance** (outputs ``irradiance``, ``sh``) is needed when any material is not fully
   metallic: ``metallicFactor`` times the B channel range goes below 1.
 * **SAT orders**: each chain level builds only the tables its filter reads: none for roughness 0
-  (a copy of the faces), the wide lobes' ``sh`` levels or the brute-forced ones, the orders of the lobe's kernel
-  mixture (``satbake.lobes``, orders 2 and 3) otherwise; a skipped level's tables are not built.
+  (a copy of the faces), the wide lobes' ``sh`` levels or the brute-forced ones, the orders of
+  the lobe's kernel mixture (``satbake.lobes``, orders 2 and 3) otherwise; a skipped level's
+  tables are not built.
   The ``sat`` output (tables for the engine) is the target's choice and is never narrowed.  The
   manifest's ``scene`` entry lists each kept level with its method and orders.
 * **Layouts** (``chain_layouts``) are what the target wants; they are dropped (and listed) only

@@ -110,24 +110,25 @@ def test_a_changed_output_setting_reuses_the_cached_sats(tmp_path, work):
 
 
 def test_adding_a_roughness_level_reuses_the_cached_sats(tmp_path, work):
-    """The chain's per-level tables come from the cache; only the new level's are built."""
+    """The chain's per-level tables come from the cache; only the new level's are built (both are
+    sat levels: GGX r <= 0.35)."""
     cache = tmp_path / "cache"
     base = SETTINGS.replace(
-        outputs=("chain",), roughness=(0.0, 0.5), chain_layouts=("dual-paraboloid",)
+        outputs=("chain",), roughness=(0.0, 0.3), chain_layouts=("dual-paraboloid",)
     )
     first, t_first = _timed(bake, EXAMPLE_PROBE, tmp_path / "o", settings=base, cache=cache)
     built = work["build"]
     assert built == first["cache"]["tables_built"] > 0
-    more = base.replace(roughness=(0.0, 0.25, 0.5))
+    more = base.replace(roughness=(0.0, 0.25, 0.3))
     manifest, elapsed = _timed(bake, EXAMPLE_PROBE, tmp_path / "o", settings=more, cache=cache)
     new_level = work["build"] - built
     assert manifest["cache"]["outcome"] == "baked"
     assert manifest["cache"]["tables_reused"] == built, "the old level's tables were rebuilt"
     assert new_level == manifest["cache"]["tables_built"] and 0 < new_level <= built
     levels = [e["roughness"] for e in manifest["prefilter"]["chain"]]
-    assert levels == [0.0, 0.25, 0.5]
+    assert levels == [0.0, 0.25, 0.3]
     print(
-        f"\nchain (0, 0.5): {t_first:.2f} s, {built} tables built; adding level 0.25: "
+        f"\nchain (0, 0.3): {t_first:.2f} s, {built} tables built; adding level 0.25: "
         f"{elapsed:.2f} s, {built} tables reused, {new_level} built"
     )
 

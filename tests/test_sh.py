@@ -10,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satbake import cube
+from satbake import cube, sh
 from satbake import paraboloid as pb
-from satbake import sh
 
 EPS = np.finfo(np.float64).eps
 
