@@ -80,8 +80,9 @@ def rgba_texels(level: np.ndarray, pixel_type: str) -> np.ndarray:
         raise ValueError("cube map texels must be finite (found NaN or infinity)")
     if pixel_type == "half":
         data = np.clip(data, -HALF_MAX, HALF_MAX)
-    rgba = np.ones((*data.shape[:3], 4), dtype=_DTYPES[pixel_type])
+    rgba = np.empty((*data.shape[:3], 4), dtype=_DTYPES[pixel_type])
     rgba[..., :3] = data
+    rgba[..., 3] = 1.0
     return rgba
 
 
@@ -109,10 +110,14 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary name (OutputError naming the file)."""
-    with atomic_output(path) as tmp:
-        tmp.write_bytes(data)
+def write_bytes_atomic(path: str | Path, data: bytes | Sequence[bytes | memoryview]) -> None:
+    """Write ``data`` (bytes, or chunks written in order) to ``path`` through a temporary name
+    (OutputError naming the file)."""
+    with atomic_output(path) as tmp, open(tmp, "wb") as out:
+        if isinstance(data, bytes):
+            out.write(data)
+        else:
+            out.writelines(data)
 
 
 def write_cubemap(

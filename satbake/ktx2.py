@@ -111,13 +111,23 @@ def encode_ktx2(
     zstd_level: int = ZSTD_LEVEL,
 ) -> bytes:
     """The bytes of a KTX2 cube map file (see the module docstring for the layout)."""
+    return b"".join(_ktx2_chunks(levels, pixel_type, supercompression, zstd_level))
+
+
+def _ktx2_chunks(
+    levels: Sequence[np.ndarray],
+    pixel_type: str,
+    supercompression: str | None,
+    zstd_level: int,
+) -> list[bytes | memoryview]:
+    """:func:`encode_ktx2`'s file as chunks in file order (the level data is not copied)."""
     check_pixel_type(pixel_type)
     if supercompression not in (None, "zstd"):
         raise SettingsError(f"supercompression {supercompression!r}: choose None or 'zstd'")
     sizes = check_cube_levels(levels)
     vk_format = _VK_FORMATS[pixel_type]
     type_size = _TYPE_SIZES[vk_format]
-    raw = [rgba_texels(level, pixel_type).tobytes() for level in levels]
+    raw = [rgba_texels(level, pixel_type).data.cast("B") for level in levels]
     entries = {"KTXorientation": b"rd\0", "KTXwriter": f"satbake {__version__}\0".encode()}
     if supercompression == "zstd":
         compressor = _zstd_compressor(zstd_level)
@@ -133,13 +143,15 @@ def encode_ktx2(
     dfd_offset = _HEADER.size + _LEVEL.size * len(levels)
     kvd_offset = dfd_offset + len(dfd)
     offset = kvd_offset + len(kvd)
-    body = bytearray()
+    body: list[bytes | memoryview] = []
     index = [(0, 0, 0)] * len(levels)
+    end = offset
     for k in reversed(range(len(levels))):  # smallest level first in the file
-        pad = -(offset + len(body)) % alignment
-        body += b"\0" * pad
-        index[k] = (offset + len(body), len(payloads[k]), len(raw[k]))
-        body += payloads[k]
+        pad = -end % alignment
+        body.append(b"\0" * pad)
+        index[k] = (end + pad, len(payloads[k]), len(raw[k]))
+        body.append(payloads[k])
+        end += pad + len(payloads[k])
     header = _HEADER.pack(
         IDENTIFIER,
         vk_format,
@@ -159,7 +171,7 @@ def encode_ktx2(
         0,  # sgdByteLength
     )
     level_index = b"".join(_LEVEL.pack(*entry) for entry in index)
-    return header + level_index + dfd + kvd + bytes(body)
+    return [header + level_index + dfd + kvd, *body]
 
 
 def write_ktx2(
@@ -170,7 +182,7 @@ def write_ktx2(
     zstd_level: int = ZSTD_LEVEL,
 ) -> None:
     """Write a KTX2 cube map: levels ``[6, S_k, S_k, 3]`` (GL face order), atomically."""
-    write_bytes_atomic(path, encode_ktx2(levels, pixel_type, supercompression, zstd_level))
+    write_bytes_atomic(path, _ktx2_chunks(levels, pixel_type, supercompression, zstd_level))
 
 
 @dataclass(frozen=True)
