@@ -323,6 +323,9 @@ def run_job(job: Job) -> BakeResult:
     )
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
     install test faults, and use ``threads`` compiled-kernel threads (0: numba's default; a
@@ -331,7 +334,11 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     Workers share the CPUs: ``jobs`` workers of ``cpu_count`` threads each would oversubscribe
     them, and a parallel kernel then waits at its barrier for a thread the OS has preempted (a
     scheduler slice, milliseconds, per kernel).  :class:`WorkerPool` gives each worker
-    ``cpu_count // jobs`` threads.
+    ``cpu_count // jobs`` threads.  Their BLAS (numpy's OpenBLAS) gets as many through
+    :data:`BLAS_THREAD_VARIABLES`, which the pool sets in its own environment (unless already
+    set) before it spawns workers: BLAS reads them only when it loads, and its idle threads
+    spin; two workers' spinning BLAS threads on two cores made one 400-point eigenproblem take
+    1.6 s instead of 20 ms.
     """
     if threads > 0:  # a user's own NUMBA_NUM_THREADS / SATBAKE_CPU_THREADS win
         os.environ.setdefault("NUMBA_NUM_THREADS", str(threads))  # before numba loads here
@@ -496,6 +503,8 @@ class WorkerPool:
 
     def _start(self, job: Job, estimate: int, solo: bool) -> None:
         if self._executor is None:
+            for var in BLAS_THREAD_VARIABLES:  # read by the workers' BLAS when it loads
+                os.environ.setdefault(var, str(self._threads))
             self._executor = concurrent.futures.ProcessPoolExecutor(
                 max_workers=self.jobs,
                 mp_context=multiprocessing.get_context("spawn"),

@@ -77,9 +77,37 @@ def ignore_underflow(function: _F) -> _F:
 
 
 @lru_cache(maxsize=4)
+def gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes (ascending) and weights on [-1, 1], as ``numpy``'s ``leggauss``.
+
+    By Newton's method on ``P_n`` from the asymptotic first guesses ``cos(pi (i - 1/4) /
+    (n + 1/2))`` (quadratic convergence; a fixed 100-step cap), not by ``leggauss``'s
+    eigenproblem, which goes through multi-threaded BLAS: with other processes on the cores,
+    its spinning threads made one 400-point rule take 1.7 s instead of a few milliseconds.
+    """
+    i = np.arange(1, points + 1)
+    x = np.cos(np.pi * (i - 0.25) / (points + 0.5))
+    for _ in range(100):
+        p_prev, p = np.ones_like(x), x.copy()
+        for j in range(2, points + 1):
+            p_prev, p = p, ((2 * j - 1) * x * p - (j - 1) * p_prev) / j
+        derivative = points * (x * p - p_prev) / (x * x - 1.0)
+        step = p / derivative
+        x = x - step
+        if np.max(np.abs(step)) < 1e-15:
+            break
+    p_prev, p = np.ones_like(x), x.copy()
+    for j in range(2, points + 1):
+        p_prev, p = p, ((2 * j - 1) * x * p - (j - 1) * p_prev) / j
+    derivative = points * (x * p - p_prev) / (x * x - 1.0)
+    weights = 2.0 / ((1.0 - x * x) * derivative * derivative)
+    return x[::-1].copy(), weights[::-1].copy()
+
+
+@lru_cache(maxsize=4)
 def _quadrature(points: int = 400) -> tuple[np.ndarray, np.ndarray]:
     """Nodes theta in [0, pi/2] and weights of ``int f(theta) sin(theta) dtheta`` (graded at 0)."""
-    x, w = np.polynomial.legendre.leggauss(points)
+    x, w = gauss_legendre(points)
     u = 0.5 * (x + 1.0)
     theta = 0.5 * math.pi * u**3
     weight = 0.5 * w * 1.5 * math.pi * u**2 * np.sin(theta)
@@ -93,7 +121,7 @@ def _sh_tail(kind: str, roughness: float, lmax: int) -> float:
     lobe = Lobe(kind, roughness)
     theta, weight = _quadrature(400)
     upper_c = np.cos(theta)
-    x, w = np.polynomial.legendre.leggauss(400)
+    x, w = gauss_legendre(400)
     lower_c, lower_w = 0.5 * (x - 1.0), 0.5 * w  # c in [-1, 0], weights of dc
     density = lobe.weight(upper_c) / (2.0 * math.pi * float(lobe.weight(upper_c) @ weight))
     coef = (2.0 * np.arange(lmax + 1) + 1.0) / (4.0 * math.pi) * lobe.funk_hecke(lmax)

@@ -136,3 +136,15 @@ def test_sh_tail_is_the_l1_norm_above_the_bands(kind, r):
     want = np.abs(density - np.polynomial.legendre.legval(c, coef)) @ d_omega
     assert lobe.sh_tail(32) == pytest.approx(want, rel=1e-2)
     assert Lobe(kind, 0.05).sh_tail(32) > 0.5  # a narrow lobe lives mostly above band 32
+
+
+@pytest.mark.parametrize("points", [1, 2, 5, 64, 400])
+def test_gauss_legendre_is_numpys_rule(points):
+    """Newton's nodes and weights against numpy's eigenvalue-based ``leggauss``: both are
+    accurate to a few ulps (weights sum to 2; 1e-13 absolute covers the 400-point weights'
+    rounding, measured 2.6e-14)."""
+    from satbake.lobes import gauss_legendre
+
+    x, w = gauss_legendre(points)
+    want_x, want_w = np.polynomial.legendre.leggauss(points)
+    assert np.max(np.abs(x - want_x)) < 1e-13 and np.max(np.abs(w - want_w)) < 1e-13
