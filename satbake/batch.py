@@ -186,7 +186,8 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
 
     Source pixels (float32, twice: read + colour conversion), the padded faces, the float64
     lookup temporaries, and per order the table with its build temporaries (``wrap``: 8 or 16
-    bytes per channel; ``paper`` 4; ``float64`` 8), plus :data:`BASELINE_BYTES`.  The header is
+    bytes per channel; ``paper`` 4; ``float64`` 8), plus :data:`BASELINE_BYTES` and the
+    resampling plans a worker keeps (:data:`WORKER_PLAN_CACHE_MIB`).  The header is
     parsed here in Python (:func:`image_size`), never by a native library in the calling process,
     so a malicious file cannot crash the scheduler; an unknown header gives the baseline.
     """
@@ -210,7 +211,8 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
         for order in settings.orders:
             per_channel = {"wrap": 8 if order <= 2 else 16, "paper": 4}.get(settings.encoding, 8)
             tables += 2 * texels * 3 * per_channel * 3
-    return int(BASELINE_BYTES + source + faces + tables + _CHUNK_BYTES)
+    plans = WORKER_PLAN_CACHE_MIB << 20  # what a worker may keep (satbake.resample)
+    return int(BASELINE_BYTES + source + faces + tables + _CHUNK_BYTES + plans)
 
 
 def image_size(path: str | os.PathLike[str]) -> tuple[int, int] | None:
@@ -326,9 +328,14 @@ def run_job(job: Job) -> BakeResult:
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+WORKER_PLAN_CACHE_MIB = 256  # satbake.resample plans a worker keeps for the probes after
+
+
 def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
-    install test faults, and use ``threads`` compiled-kernel threads (0: numba's default; a
+    install test faults, keep resampling plans for later probes of the same geometry
+    (``satbake.resample``; ``$SATBAKE_PLAN_CACHE_MIB``, default 256), and use ``threads``
+    compiled-kernel threads (0: numba's default; a
     ``NUMBA_NUM_THREADS`` / ``SATBAKE_CPU_THREADS`` already in the environment is kept).
 
     Workers share the CPUs: ``jobs`` workers of ``cpu_count`` threads each would oversubscribe
@@ -340,6 +347,11 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     spin; two workers' spinning BLAS threads on two cores made one 400-point eigenproblem take
     1.6 s instead of 20 ms.
     """
+    os.environ.setdefault("SATBAKE_PLAN_CACHE_MIB", str(WORKER_PLAN_CACHE_MIB))
+    if "satbake.resample" in sys.modules:  # imported before this ran: it read the old value
+        from satbake import resample
+
+        resample.PLAN_CACHE_BYTES = resample._plan_cache_bytes()
     if threads > 0:  # a user's own NUMBA_NUM_THREADS / SATBAKE_CPU_THREADS win
         os.environ.setdefault("NUMBA_NUM_THREADS", str(threads))  # before numba loads here
         os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))  # cpu backend's table builds

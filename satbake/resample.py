@@ -18,11 +18,25 @@ tests compare the two paths):
   faces padded by one texel from their neighbours (clamped at the padded edge).
 
 Rows run in parallel (``prange``); compiled once, cached on disk beside this module.
+
+**Plans.**  Where a bake reads the source depends only on the geometry (projection, source size,
+rotation / mirror, output size, padding, sub-samples), not on the pixels.  The first resampling of
+a geometry records, per sub-sample, the source face, pixel coordinates and weight (28 bytes); a
+later probe of the same geometry in the same process (batch workers, the watch daemon) replays
+them with only the bilinear reads, in the same order, so the result is bit-identical and the
+trigonometry (most of the cost) is skipped.  Plans are kept up to :data:`PLAN_CACHE_BYTES` in all
+(``$SATBAKE_PLAN_CACHE_MIB``; 0 by default, so a one-probe process pays nothing for recording;
+batch workers use 256 MiB), least recently used dropped first; a plan over half of it is not
+kept.  Measured here (one thread): an equirect 1024 x 512 to cube 512 takes 0.16 s, replayed
+0.04 s; to 256-texel faces with 3 x 3 sub-samples 0.10 s, replayed 0.025 s.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import threading
+from collections import OrderedDict
 from typing import Any, TypeGuard
 
 import numba
@@ -71,7 +85,12 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
     kind, table, axes = _source_table(source)
     c = coordinates(size, padding)
     out = np.empty((2, c.size, c.size, 3), dtype=np.float32)
-    _dp_kernel(kind, table, axes, _to_source(source), c, 2.0 / size, int(supersample), out)
+    k = int(supersample)
+    rot = _to_source(source)
+    key = ("dp", kind, table.shape, axes.tobytes(), rot.tobytes(), size, padding, k)
+    if not _apply_cached(key, kind, table, k, out):
+        plan = _new_plan(key, out.size // 3 * k * k)
+        _dp_kernel(kind, table, axes, rot, c, 2.0 / size, k, out, *plan)
     return out
 
 
@@ -81,13 +100,75 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
     out = np.empty((6, size, size, 3), dtype=np.float32)
     basis = np.ascontiguousarray(gl_basis(), dtype=np.float64)
     rot = _to_source(source)
-    _cube_kernel(kind, table, axes, rot, basis, int(size), int(supersample), out)
+    k = int(supersample)
+    key = ("cube", kind, table.shape, axes.tobytes(), rot.tobytes(), size, k)
+    if not _apply_cached(key, kind, table, k, out):
+        plan = _new_plan(key, out.size // 3 * k * k)
+        _cube_kernel(kind, table, axes, rot, basis, int(size), k, out, *plan)
     return out
 
 
+# --------------------------------------------------------------------------------------------
+# Resampling plans: what a bake of another probe of the same geometry reuses.
+
+
+def _plan_cache_bytes() -> int:
+    """``$SATBAKE_PLAN_CACHE_MIB`` MiB (default 0: no plans; batch workers set 256)."""
+    value = os.environ.get("SATBAKE_PLAN_CACHE_MIB", "0") or "0"
+    try:
+        mib = int(value)
+    except ValueError:
+        raise ValueError(f"SATBAKE_PLAN_CACHE_MIB must be an integer, not {value!r}") from None
+    return max(0, mib) << 20
+
+
+PLAN_CACHE_BYTES = _plan_cache_bytes()  # all plans kept, least recently used dropped first
+PLAN_BYTES_PER_SAMPLE = 4 + 16 + 8  # face index, (x, y), weight
+
+_plans: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
+_plans_lock = threading.Lock()
+
+
+def _plan_bytes(plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> int:
+    return sum(a.nbytes for a in plan)
+
+
+def _apply_cached(
+    key: tuple[Any, ...], kind: int, table: np.ndarray, k: int, out: np.ndarray
+) -> bool:
+    """Fill ``out`` from the plan stored under ``key``, if there is one."""
+    with _plans_lock:
+        plan = _plans.get(key)
+        if plan is None:
+            return False
+        _plans.move_to_end(key)
+    _apply_kernel(kind, table, *plan, k * k, out.reshape(-1, 3))
+    return True
+
+
+def _new_plan(key: tuple[Any, ...], samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arrays for the kernel to record a plan into (stored under ``key``), or empty ones when
+    the plan would take more than half of :data:`PLAN_CACHE_BYTES`."""
+    if samples * PLAN_BYTES_PER_SAMPLE > PLAN_CACHE_BYTES // 2:
+        return np.zeros(0, np.int32), np.zeros((0, 2)), np.zeros(0)
+    plan = (np.empty(samples, np.int32), np.empty((samples, 2)), np.empty(samples))
+    with _plans_lock:
+        _plans[key] = plan
+        while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
+            _plans.popitem(last=False)
+    return plan
+
+
+def clear_plans() -> None:
+    """Forget every stored resampling plan (frees their memory)."""
+    with _plans_lock:
+        _plans.clear()
+
+
 @numba.njit(cache=True, inline="always")
-def _read(kind, table, axes, rot, dx, dy, dz, acc, weight):
-    """acc += weight * bilinear(source, direction) (world frame, unit length): see module doc."""
+def _source_xy(kind, table, axes, rot, dx, dy, dz):
+    """(face, x, y): where a world direction (unit length) reads the source, in pixel units with
+    texel centres at integers (see module doc)."""
     sx = rot[0, 0] * dx + rot[0, 1] * dy + rot[0, 2] * dz
     sy = rot[1, 0] * dx + rot[1, 1] * dy + rot[1, 2] * dz
     sz = rot[2, 0] * dx + rot[2, 1] * dy + rot[2, 2] * dz
@@ -109,6 +190,13 @@ def _read(kind, table, axes, rot, dx, dy, dz, acc, weight):
         size = width - 2
         x = 0.5 * size * (sc + 1.0) + 1.0 - 0.5
         y = 0.5 * size * (tc + 1.0) + 1.0 - 0.5
+    return f, x, y
+
+
+@numba.njit(cache=True, inline="always")
+def _bilinear_add(kind, table, f, x, y, acc, weight):
+    """acc += weight * the bilinear read of source face f at (x, y) (see module doc)."""
+    height, width = table.shape[1], table.shape[2]
     x0f = math.floor(x)
     y0f = math.floor(y)
     fx = x - x0f
@@ -138,8 +226,20 @@ def _read(kind, table, axes, rot, dx, dy, dz, acc, weight):
         )
 
 
+@numba.njit(cache=True, inline="always")
+def _sample(kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w):
+    """Read one sub-sample into ``acc``; record it as sample n when the plan arrays are given."""
+    f, x, y = _source_xy(kind, table, axes, rot, dx, dy, dz)
+    _bilinear_add(kind, table, f, x, y, acc, weight)
+    if plan_w.size:
+        plan_f[n] = f
+        plan_xy[n, 0] = x
+        plan_xy[n, 1] = y
+        plan_w[n] = weight
+
+
 @numba.njit(parallel=True, cache=True)
-def _dp_kernel(kind, table, axes, rot, coords, texel, k, out):
+def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_xy, plan_w):
     m = coords.size
     for row in numba.prange(2 * m):
         face = row // m
@@ -149,6 +249,7 @@ def _dp_kernel(kind, table, axes, rot, coords, texel, k, out):
         for i in range(m):
             acc[:] = 0.0
             total = 0.0
+            n = (row * m + i) * k * k
             for b in range(k):
                 t = coords[j] + ((b + 0.5) / k - 0.5) * texel
                 for a in range(k):
@@ -156,24 +257,18 @@ def _dp_kernel(kind, table, axes, rot, coords, texel, k, out):
                     r2 = s * s + t * t
                     inv = 1.0 / (1.0 + r2)
                     weight = 4.0 * inv * inv
-                    _read(
-                        kind,
-                        table,
-                        axes,
-                        rot,
-                        2.0 * s * inv,
-                        sign * (1.0 - r2) * inv,
-                        2.0 * t * inv,
-                        acc,
-                        weight,
+                    dx, dy, dz = 2.0 * s * inv, sign * (1.0 - r2) * inv, 2.0 * t * inv
+                    _sample(
+                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w
                     )
                     total += weight
+                    n += 1
             for ch in range(3):
                 out[face, j, i, ch] = acc[ch] / total
 
 
 @numba.njit(parallel=True, cache=True)
-def _cube_kernel(kind, table, axes, rot, basis, size, k, out):
+def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_xy, plan_w):
     for row in numba.prange(6 * size):
         face = row // size
         j = row - face * size
@@ -181,10 +276,28 @@ def _cube_kernel(kind, table, axes, rot, basis, size, k, out):
         for i in range(size):
             acc[:] = 0.0
             total = 0.0
+            n = (row * size + i) * k * k
             for b in range(k):
                 for a in range(k):
                     dx, dy, dz, weight = texel_sample(basis, face, i, j, a, b, k, size)
-                    _read(kind, table, axes, rot, dx, dy, dz, acc, weight)
+                    _sample(
+                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w
+                    )
                     total += weight
+                    n += 1
             for ch in range(3):
                 out[face, j, i, ch] = acc[ch] / total
+
+
+@numba.njit(parallel=True, cache=True)
+def _apply_kernel(kind, table, plan_f, plan_xy, plan_w, k2, out):
+    """``out[texel]``: the plan's ``k2`` recorded sub-samples per texel, read and weighted in
+    the order the kernels above read them (so the result is bit-identical)."""
+    for texel in numba.prange(out.shape[0]):
+        acc = np.zeros(3)
+        total = 0.0
+        for n in range(texel * k2, (texel + 1) * k2):
+            _bilinear_add(kind, table, plan_f[n], plan_xy[n, 0], plan_xy[n, 1], acc, plan_w[n])
+            total += plan_w[n]
+        for ch in range(3):
+            out[texel, ch] = acc[ch] / total

@@ -388,6 +388,32 @@ def test_registry_creates_with_no_arguments_and_honours_env(monkeypatch):
         backends.create("gl")
 
 
+def test_auto_prefers_a_gpu_and_skips_software_devices(monkeypatch):
+    """auto: gl, then cl, on a GPU only; llvmpipe GL and PoCL CPU devices (what CI has) are
+    opened, seen to be software, closed, and skipped; no GPU device node: neither is probed."""
+    for name in ("gl-scan", "cl"):
+        open_backend(name)  # both start here (fail if missing), on CPU drivers
+    monkeypatch.delenv("SATBAKE_BACKEND", raising=False)
+    opened: list[str] = []
+    real_create = backends.create
+
+    def create(name: str):
+        opened.append(name)
+        return real_create(name)
+
+    monkeypatch.setattr(backends, "create", create)
+    monkeypatch.setattr(backends, "gpu_device_nodes", lambda: True)
+    backend = backends.resolve("auto")
+    backend.close()
+    assert backend.name == "cpu" and opened == ["gl", "cl", "cpu"]
+    opened.clear()
+    monkeypatch.setattr(backends, "gpu_device_nodes", lambda: False)
+    backends.resolve("auto").close()
+    assert opened == ["cpu"]
+    backends.resolve("gl").close()  # an explicit name still opens the software device
+    assert opened == ["cpu", "gl"]
+
+
 def test_status_reports_every_device():
     for name in ("gl-scan", "cl", "cpu-fast"):
         open_backend(name)

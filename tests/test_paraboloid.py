@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -171,3 +172,62 @@ def test_cached_solid_angles_are_read_only_and_exact_sums():
     assert abs(2.0 * disc.sum() / (4.0 * math.pi) - 1.0) < 1e-6
     edge = 1.0 + 2.0 * 3 / 64
     assert abs(full.sum() / (4.0 * pb._phi(np.float64(edge), np.float64(edge))) - 1.0) < 1e-12
+
+
+@pytest.mark.parametrize("source", ["equirect", "cross-h"])
+def test_resampling_plans_replay_bit_identically(monkeypatch, source):
+    """A recorded plan replays the same sub-samples in the same order: the faces and the cube of
+    a second probe of the same geometry are bit-identical to resampling it directly; another
+    rotation is another geometry (its own plan, equal to its direct resampling too)."""
+    from satbake import cube, resample
+    from satbake.probe import load_probe
+
+    def probes(rotate):
+        if source == "equirect":
+            path = SHARED_PROBES / "bpy_world_sunrise.exr"
+            first, second = load_probe(path, rotate=rotate), load_probe(path, rotate=rotate)
+            second = dataclasses.replace(second, pixels=np.ascontiguousarray(second.pixels[::-1]))
+            return first, second
+        return _cube_probe(rotate, False), _cube_probe(rotate + 90.0, False)
+
+    def resampled(probe):
+        return pb.to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, cube.from_source(
+            probe, 32
+        )
+
+    for rotate in (0.0, 37.0):
+        first, second = probes(rotate)
+        monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 0)
+        resample.clear_plans()
+        direct = resampled(second)
+        monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
+        resampled(first)  # records
+        assert len(resample._plans) == 2
+        replayed = resampled(second)
+        for a, b in zip(direct, replayed, strict=True):
+            assert np.array_equal(a, b)
+    resample.clear_plans()
+
+
+def test_resampling_plans_stay_within_their_budget(monkeypatch):
+    """Least recently used plans go first; a plan over half the budget is not kept."""
+    from satbake import cube, resample
+    from satbake.probe import load_probe
+
+    path = SHARED_PROBES / "pmndrs_warehouse.exr"
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
+    resample.clear_plans()
+    cube.from_source(load_probe(path), 32)
+    (one,) = [resample._plan_bytes(p) for p in resample._plans.values()]
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 2 * one + 1)
+    for rotate in (10.0, 20.0, 30.0):  # three geometries of one plan size: the last two stay
+        cube.from_source(load_probe(path, rotate=rotate), 32)
+    kept = sum(resample._plan_bytes(p) for p in resample._plans.values())
+    assert len(resample._plans) == 2 and kept <= resample.PLAN_CACHE_BYTES
+    assert [key[4] for key in resample._plans] == [
+        load_probe(path, rotate=r).world_to_source.tobytes() for r in (20.0, 30.0)
+    ]
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 2 * one - 1)  # over half of it
+    resample.clear_plans()
+    cube.from_source(load_probe(path), 32)
+    assert not resample._plans

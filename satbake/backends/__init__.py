@@ -6,13 +6,18 @@ raw table the CPU reference (:func:`satbake.sat.reference_table`) defines: exact
 
 Backends are import strings loaded on first use, so ``import satbake`` imports no GPU package.
 ``ImportError`` while loading means "not installed"; :class:`BackendUnavailable` means "installed
-but no usable device here".  ``auto`` tries ``gl``, ``cl`` then ``cpu`` (or ``$SATBAKE_BACKEND``).
+but no usable device here".  ``auto`` (unless ``$SATBAKE_BACKEND`` names one) takes the first of
+``gl``, ``cl`` on a GPU, else ``cpu``: a GL context on Mesa llvmpipe or an OpenCL CPU device (PoCL)
+builds the same tables as ``cpu`` (bit-identical), only slower, and on Linux a machine without a
+GPU device node is not probed at all (context creation costs 0.1-0.3 s a process).
 """
 
 from __future__ import annotations
 
+import glob
 import importlib
 import os
+import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -107,11 +112,32 @@ def resolve(name: str = "auto") -> Backend:
             raise BackendUnavailable(f"backend {name!r} is not installed: {exc}") from exc
     reasons = []
     for candidate in AUTO_ORDER:
+        if candidate != "cpu" and gpu_device_nodes() is False:
+            reasons.append(f"{candidate}: no GPU device node (/dev/dri/renderD*, /dev/nvidia*)")
+            continue
         try:
-            return create(candidate)
+            backend = create(candidate)
         except (ImportError, BackendUnavailable) as exc:
             reasons.append(f"{candidate}: {exc}")
+            continue
+        if candidate != "cpu" and getattr(backend, "profile", "gpu") in SOFTWARE_PROFILES:
+            reasons.append(f"{candidate}: {backend.device()} is a software device")
+            backend.close()
+            continue
+        return backend
     raise BackendUnavailable("no backend could start: " + "; ".join(reasons))
+
+
+SOFTWARE_PROFILES = ("software", "cpu")  # gl on llvmpipe / softpipe, cl on a CPU device
+
+
+def gpu_device_nodes() -> bool | None:
+    """Linux: whether the machine has a GPU device node (DRM render node, NVIDIA, AMD KFD);
+    None elsewhere (unknown).  Without one, GL and OpenCL can only run on the CPU."""
+    if not sys.platform.startswith("linux"):
+        return None
+    patterns = ("/dev/dri/renderD*", "/dev/nvidia[0-9]*", "/dev/kfd")
+    return any(glob.glob(pattern) for pattern in patterns)
 
 
 @contextmanager
