@@ -13,10 +13,13 @@ error per direction ``|est - ref|_1 / |ref|_1`` over RGB.
   ``apt-get install mesa-vulkan-drivers``.  Its input is the probe as Radiance ``.hdr`` (its only
   float format), written with OpenImageIO from the pixels satbake reads (untimed); the error that
   RGBE quantisation alone causes is reported as the "input floor".
-* **satbake** (``satbake bake --outputs chain --chain-layouts cube --no-diffuse``, KTX2 float)
-  timed two ways: one cold process per probe, and batch mode (one ``satbake bake`` over 8 probes,
-  the shared probes repeated; wall time / 8).  One untimed warm-up run first fills numba's on-disk
-  cache (as any second run on a machine finds it); the peer gets one untimed warm-up too.
+* **satbake** (``satbake bake --outputs chain --chain-layouts cube --no-diffuse``, KTX2 float;
+  its EXR levels, which the peer has no counterpart for, uncompressed: ``--exr-compression
+  none``) timed two ways: one cold process per probe, and batch mode (one ``satbake bake`` over
+  8 probes, the shared probes repeated; wall time / 8); each the median of 3 runs (all in the
+  JSON).  One untimed warm-up run first fills numba's on-disk cache (as any second run on a
+  machine finds it), and the sources are byte-compiled first (as an installed package is); the
+  peer gets one untimed warm-up too.
 
 Writes ``time_vs_error.{md,json}`` and ``time_vs_error_<probe>.png`` to ``--out`` (default
 ``bench/results``) and prints the table.  ``--quick``: satbake only (cpu backend), one probe,
@@ -90,6 +93,7 @@ class Grid:
     directions: int
     batch: int
     run_peers: bool
+    repeats: int = 3  # satbake runs per timing (median); the peer runs once (40 s each)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -104,6 +108,7 @@ def grid_for(args: argparse.Namespace) -> Grid:
             256,
             2,
             False,
+            1,
         )
     cubes = (256, 512)
     if args.all:
@@ -257,6 +262,8 @@ def run_satbake(inputs: list[Path], out: Path, cube: int, variant: Variant) -> f
         "--no-cache",
         "--no-config",
         "-q",
+        "--exr-compression",
+        "none",
         *QUALITIES[variant.quality],
     ]
     start = time.perf_counter()
@@ -265,6 +272,30 @@ def run_satbake(inputs: list[Path], out: Path, cube: int, variant: Variant) -> f
     if proc.returncode != 0:
         raise RuntimeError(f"satbake failed ({proc.returncode}): {proc.stderr[-800:]}")
     return elapsed
+
+
+def run_satbake_repeated(
+    inputs: list[Path], out: Path, cube: int, variant: Variant, repeats: int
+) -> tuple[float, list[float]]:
+    """:func:`run_satbake` ``repeats`` times (the outputs are identical): (median, all runs).
+
+    A 2-core VM's timings move by 10-30 % from run to run with the host's load; the median of a
+    few runs is what a second run on the machine typically sees.
+    """
+    runs = [run_satbake(inputs, out, cube, variant) for _ in range(repeats)]
+    return float(np.median(runs)), runs
+
+
+def precompile_sources() -> None:
+    """Byte-compile satbake's sources, as an installed package has them (untimed): this
+    environment sets PYTHONDONTWRITEBYTECODE, so a source checkout would otherwise recompile
+    every module in every process (about 0.08 s)."""
+    subprocess.run(
+        [sys.executable, "-m", "compileall", "-q", str(bc.ROOT / "satbake"), str(bc.ROOT / "cli")],
+        check=True,
+        capture_output=True,
+        env={k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"},
+    )
 
 
 def satbake_levels(folder: Path) -> tuple[list[np.ndarray], dict[str, Any]]:
@@ -394,6 +425,7 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
     from satbake.probe import load_probe
 
     started = time.perf_counter()
+    precompile_sources()
     load_before = bc.load_average()
     notes: list[str] = []
     failures: dict[str, str] = {}
@@ -522,17 +554,19 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
                     continue
                 out = work / "satbake" / f"{v.backend}_{v.quality}_{cube}"
                 load = bc.load_average()
-                secs = bc.run_guarded(
-                    run_satbake,
+                timed = bc.run_guarded(
+                    run_satbake_repeated,
                     f"{v.name} {name} {cube}",
                     failures,
                     [inputs / f"{name}.exr"],
                     out,
                     cube,
                     v,
+                    grid.repeats,
                 )
-                if secs is None:
+                if timed is None:
                     continue
+                secs, runs = timed
                 levels, info = satbake_levels(out / name)
                 resolved[v.backend] = str(info["backend"].get("name", v.backend))
                 record(
@@ -546,6 +580,7 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
                         "quality": v.quality,
                         "mode": "cold",
                         "seconds": secs,
+                        "runs_s": runs,
                         "load": load,
                         "read": info["read"],
                         "bake_timings": info["timings"],
@@ -570,11 +605,19 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
         for cube in [c for c in v.cubes if c in v.batch_cubes]:
             out = work / "batch" / f"{v.backend}_{v.quality}_{cube}"
             load = bc.load_average()
-            secs = bc.run_guarded(
-                run_satbake, f"batch {v.name} {cube}", failures, batch_inputs, out, cube, v
+            timed = bc.run_guarded(
+                run_satbake_repeated,
+                f"batch {v.name} {cube}",
+                failures,
+                batch_inputs,
+                out,
+                cube,
+                v,
+                grid.repeats,
             )
-            if secs is None:
+            if timed is None:
                 continue
+            secs, runs = timed
             same = {}
             for path in batch_inputs[: len(grid.probes)]:
                 name = path.stem.split("_", 1)[1]
@@ -591,6 +634,7 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
                 "cube": cube,
                 "probes": grid.batch,
                 "seconds": secs,
+                "runs_s": runs,
                 "per_probe_s": secs / grid.batch,
                 "load": load,
                 "outputs_identical_to_cold": same,
@@ -624,10 +668,11 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
         "seed": SEED,
         "peer_samples": list(grid.peer_samples),
         "batch": grid.batch,
+        "repeats": grid.repeats,
         "variants": [vars(v) | {"name": v.name} for v in grid.variants],
         "satbake_command": "python -m satbake_cli bake PROBE... --face-size 2*cube --levels 6 "
         "--chain-layouts cube --outputs chain --no-diffuse --backend B "
-        "--force --no-cache --no-config -q [quality flags]; "
+        "--force --no-cache --no-config -q --exr-compression none [quality flags]; "
         "SATBAKE_FORMATS=ktx2 SATBAKE_PIXEL_TYPE=float",
         "qualities": QUALITIES,
         "resolved_backends": resolved,
