@@ -600,8 +600,8 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
         shutil.copy(bc.SHARED_PROBES / f"{name}.exr", dst)
         batch_inputs.append(dst)
     for v in grid.variants:
-        if not v.batch:
-            continue
+        if not v.batch or any(note.startswith(f"{v.name}:") for note in skipped):
+            continue  # (a variant whose cold runs were the same as another's)
         for cube in [c for c in v.cubes if c in v.batch_cubes]:
             out = work / "batch" / f"{v.backend}_{v.quality}_{cube}"
             load = bc.load_average()
@@ -731,6 +731,7 @@ def summarise(report: dict[str, Any]) -> dict[str, Any]:
     """The targets per batch-timed configuration: ``{"configs": [summarise_one(...)]}``; the
     first (the machine's default backend at the default quality) is also ``primary``."""
     configs = [summarise_one(report, v) for v in batch_variants(report)]
+    configs = [c for c in configs if c["per_probe"]]  # variants not run here (same as another)
     out: dict[str, Any] = {"configs": configs}
     if configs:
         out.update(configs[0])

@@ -47,9 +47,12 @@ def cube_directions(size: int, sub: int = 1) -> np.ndarray:
     return np.asarray(proj.cube_to_dir(faces, x[None], y[None], size))
 
 
+@lru_cache(maxsize=16)
 def texel_directions(size: int) -> np.ndarray:
-    """Texel-centre directions ``[6, S, S, 3]``."""
-    return np.asarray(cube_directions(size, 1)[:, :, :, 0])
+    """Texel-centre directions ``[6, S, S, 3]`` (cached per size; read-only)."""
+    dirs = np.ascontiguousarray(cube_directions(size, 1)[:, :, :, 0])
+    dirs.flags.writeable = False
+    return dirs
 
 
 @lru_cache(maxsize=1)

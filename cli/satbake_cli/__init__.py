@@ -11,9 +11,12 @@ Subcommands: ``bake`` (probes -> output folders), ``watch`` (the watched-folder 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from satbake_cli import exitcodes
 
@@ -62,6 +65,26 @@ def _configure_logging(quiet: bool) -> None:
     logger.addHandler(handler)
     logger.setLevel(logging.ERROR if quiet else logging.WARNING)
     logger.propagate = False
+
+
+def entry() -> NoReturn:
+    """The ``satbake`` console command: :func:`main`, then exit.
+
+    When no worker process was ever started, the process leaves with ``os._exit`` once stdout,
+    stderr and the log handlers are flushed: every file was closed and renamed into place
+    before :func:`main` returned, and the interpreter's finalisation (unloading numba's
+    compiled code, OpenEXR, OpenColorIO, numpy: 0.1-0.2 s here) would only add to a cold
+    bake's wall time.  With worker processes it exits normally, so multiprocessing's own
+    clean-up runs.
+    """
+    code = main()
+    if "concurrent.futures.process" in sys.modules or "multiprocessing.pool" in sys.modules:
+        raise SystemExit(code)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

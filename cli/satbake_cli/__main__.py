@@ -1,3 +1,3 @@
-from satbake_cli import main
+from satbake_cli import entry
 
-raise SystemExit(main())
+entry()
