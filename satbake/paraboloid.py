@@ -174,28 +174,38 @@ class Faces:
         return np.asarray(total) / (4.0 * math.pi)
 
 
-def supersample_for(texel: float, source_texel: float, cap: int = 16) -> int:
+OUTPUT_SPACING = 0.5  # sub-samples of an output texel: at most half a source texel apart
+WORKING_SPACING = 1.0  # of working faces that are box-downsampled again (satbake.chain)
+
+
+def supersample_for(
+    texel: float, source_texel: float, cap: int = 16, spacing: float = OUTPUT_SPACING
+) -> int:
     """Sub-samples per texel axis for a texel of angular size ``texel`` (radians) over a source
     whose texels are ``source_texel`` across.
 
     Magnification (``texel <= source_texel``): 1, the bilinear interpolant at the texel centre —
     which *is* its footprint average wherever the footprint stays inside one source texel cell
     (a bilinear function's mean over a centred square is its centre value), as texture hardware
-    does.  Minification: ``ceil(texel / source_texel)`` in [2, cap], sub-samples at most one
-    source texel apart: the bilinear tents of samples that close sum to about one over every
-    source texel, so each texel's energy reaches the face whatever its phase.
+    does.  Minification: ``ceil(texel / (spacing x source_texel))`` in [2, cap], sub-samples at
+    most ``spacing`` source texels apart.  Output texels use half a texel: against the 12 x 12
+    footprint average ``satbake verify`` checks level 0 with, a 1024 x 512 probe's 512-texel
+    faces (1.27x minification) are off by 0.14 % mean at k = 3 and 0.31 % at k = 2 (one texel
+    apart; 0.07 % at 4).  Working faces that are averaged down again use one texel
+    (:data:`WORKING_SPACING`): their tents still sum to about one over every source texel, so
+    each texel's energy reaches the face whatever its phase.
     """
     ratio = texel / max(source_texel, 1e-9)
     if ratio <= 1.0:
         return 1
-    return int(min(cap, max(2, math.ceil(ratio))))
+    return int(min(cap, max(2, math.ceil(ratio / spacing - 1e-9))))
 
 
-def choose_supersample(source: RadianceSource, size: int) -> int:
+def choose_supersample(source: RadianceSource, size: int, spacing: float = OUTPUT_SPACING) -> int:
     """:func:`supersample_for` of the face-centre texel (``4 / N`` radians, the widest anywhere);
     capped at 16 — beyond it a source is many times sharper than the face and is averaged by 256
     stratified sub-samples per texel."""
-    return supersample_for(4.0 / size, source.texel_angle)
+    return supersample_for(4.0 / size, source.texel_angle, spacing=spacing)
 
 
 def to_dual_paraboloid(

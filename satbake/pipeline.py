@@ -18,7 +18,14 @@ from satbake import __version__, backends
 from satbake.cache import Cache, CachingBackend, TableCache, input_sha256, result_class
 from satbake.errors import OutputError
 from satbake.manifest import CONVENTION, MANIFEST_NAME, MANIFEST_VERSION, file_entry
-from satbake.paraboloid import FACE_NAMES, Faces, padding_for, to_dual_paraboloid
+from satbake.paraboloid import (
+    FACE_NAMES,
+    WORKING_SPACING,
+    Faces,
+    choose_supersample,
+    padding_for,
+    to_dual_paraboloid,
+)
 from satbake.probe import Probe, load_probe
 from satbake.sat import SatTable, plan_encoding
 from satbake.settings import OUTPUT_KINDS, Settings
@@ -178,8 +185,11 @@ def _bake(
         from satbake.chain import working_face_size
 
         work_size = working_face_size(config, size)
+    supersample = config.supersample
+    if supersample is None and work_size != size:  # working faces, averaged down again
+        supersample = choose_supersample(probe, work_size, WORKING_SPACING)
     t0 = time.perf_counter()
-    faces = to_dual_paraboloid(probe, work_size, padding, config.supersample)
+    faces = to_dual_paraboloid(probe, work_size, padding, supersample)
     timings["faces"] = time.perf_counter() - t0
 
     tables: dict[tuple[int, int], SatTable] = {}
