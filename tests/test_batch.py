@@ -210,6 +210,16 @@ def test_cli_exit_codes_in_a_real_process(tmp_path):
             [*base, *extra], env=env, capture_output=True, text=True, timeout=120
         )
         assert result.returncode == expected, (extra, result.stderr)
+    # The command leaves with os._exit when no worker process ran: its output is still complete.
+    result = subprocess.run(
+        [*base, str(EXAMPLE_PROBE), "--json", "--force"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == exitcodes.OK, result.stderr
+    assert json.loads(result.stdout)["results"][0]["ok"] is True
 
 
 @pytest.mark.parametrize("jobs", [1, 2])
