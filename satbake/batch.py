@@ -211,7 +211,7 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
         for order in settings.orders:
             per_channel = {"wrap": 8 if order <= 2 else 16, "paper": 4}.get(settings.encoding, 8)
             tables += 2 * texels * 3 * per_channel * 3
-    plans = WORKER_PLAN_CACHE_MIB << 20  # what a worker may keep (satbake.resample)
+    plans = WORKER_PLAN_CACHE_MIB << 20  # what a worker may keep (satbake.plans)
     return int(BASELINE_BYTES + source + faces + tables + _CHUNK_BYTES + plans)
 
 
@@ -348,10 +348,13 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     1.6 s instead of 20 ms.
     """
     os.environ.setdefault("SATBAKE_PLAN_CACHE_MIB", str(WORKER_PLAN_CACHE_MIB))
+    from satbake.plans import plan_cache_bytes
+
     if "satbake.resample" in sys.modules:  # imported before this ran: it read the old value
         from satbake import resample
 
-        resample.PLAN_CACHE_BYTES = resample._plan_cache_bytes()
+        resample.PLAN_CACHE_BYTES = plan_cache_bytes()
+
     if threads > 0:  # a user's own NUMBA_NUM_THREADS / SATBAKE_CPU_THREADS win
         os.environ.setdefault("NUMBA_NUM_THREADS", str(threads))  # before numba loads here
         os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))  # cpu backend's table builds

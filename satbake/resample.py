@@ -34,7 +34,6 @@ kept.  Measured here (one thread): an equirect 1024 x 512 to cube 512 takes 0.16
 from __future__ import annotations
 
 import math
-import os
 import threading
 from collections import OrderedDict
 from typing import Any, TypeGuard
@@ -45,6 +44,7 @@ import numpy as np
 from satbake import projections as proj
 from satbake.cube import gl_basis, texel_sample
 from satbake.paraboloid import coordinates
+from satbake.plans import plan_cache_bytes
 from satbake.probe import CUBE_PROJECTIONS, Probe, _pad_cube
 
 EQUIRECT, CUBE = 0, 1  # source kinds of the compiled reader
@@ -112,17 +112,7 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
 # Resampling plans: what a bake of another probe of the same geometry reuses.
 
 
-def _plan_cache_bytes() -> int:
-    """``$SATBAKE_PLAN_CACHE_MIB`` MiB (default 0: no plans; batch workers set 256)."""
-    value = os.environ.get("SATBAKE_PLAN_CACHE_MIB", "0") or "0"
-    try:
-        mib = int(value)
-    except ValueError:
-        raise ValueError(f"SATBAKE_PLAN_CACHE_MIB must be an integer, not {value!r}") from None
-    return max(0, mib) << 20
-
-
-PLAN_CACHE_BYTES = _plan_cache_bytes()  # all plans kept, least recently used dropped first
+PLAN_CACHE_BYTES = plan_cache_bytes()  # all plans kept, least recently used dropped first
 PLAN_BYTES_PER_SAMPLE = 4 + 16 + 8  # face index, (x, y), weight
 
 _plans: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
