@@ -137,3 +137,29 @@ def test_bake_flags_reach_the_settings(tmp_path):
     assert {e["lobe"] for e in chain} == {"phong"}
     assert sorted({e["roughness"] for e in chain}) == [0.0, 0.6]
     assert {e["method"] for e in entries(manifest, "irradiance")} == {"sh9+lights"}
+
+
+def test_cube_only_chain_bake_on_working_faces_meets_the_targets(tmp_path):
+    """A cube-only chain bake resamples the probe at twice its finest filtered level
+    (chain.working_face_size), not at N: the manifest says so and every cube level still meets
+    the 3 % chain target (a sunny sky, GGX r = 0..1), energy within 1 %."""
+    probe = _write_probe(tmp_path / "sky.exr")
+    out = tmp_path / "out"
+    manifest = bake(
+        probe,
+        out,
+        face_size=512,
+        levels=6,
+        backend="cpu",
+        outputs=("chain",),
+        chain_layouts=("cube",),
+        quality="draft",
+        exr_compression="none",
+    )
+    assert manifest["face_size"] == 512
+    assert manifest["working_face_size"] == 256  # 2 x the draft r = 0.2 level's 128 texels
+    checks = verify(out, samples=64, seed=1, probe_path=probe)["checks"]
+    assert len(checks) == 6 and {c["layout"] for c in checks} == {"cube"}
+    for c in checks:
+        assert abs(c["energy_ratio"] - 1) < 0.01, c
+        assert c["mean"] < 0.03, c
