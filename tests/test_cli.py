@@ -150,6 +150,7 @@ def test_doctor_lists_every_backend(capsys):
     code = main(["doctor", "--json"])
     report = json.loads(capsys.readouterr().out)
     assert {b["name"] for b in report["backends"]} >= {"cpu", "gl", "cl"}
+    assert report["auto"]["name"] in {"cpu", "gl", "cl"}  # what `--backend auto` opens here
     assert code == exitcodes.OK
 
 

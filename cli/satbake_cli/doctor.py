@@ -30,14 +30,23 @@ def _version(name: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from satbake import __version__, backends
+    from satbake.errors import SatbakeError
 
     rows = backends.status()
+    auto: dict[str, Any]
+    try:
+        chosen, passed_over = backends.resolve_explained("auto")
+        auto = {"name": chosen.name, "passed_over": passed_over}
+        chosen.close()
+    except SatbakeError as exc:
+        auto = {"name": None, "passed_over": [str(exc)]}
     report: dict[str, Any] = {
         "satbake": __version__,
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "libraries": {name: _version(name) for name in LIBRARIES},
         "backends": [row.__dict__ for row in rows],
+        "auto": auto,
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -49,4 +58,6 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             state = row.device if row.available else f"unavailable: {row.reason}"
             print(f"  {row.name:<4} {'ok  ' if row.available else 'NO  '} {state}")
+        why = "; ".join(auto["passed_over"])
+        print(f"  auto -> {auto['name'] or 'none'}" + (f" (passed over: {why})" if why else ""))
     return exitcodes.OK if any(r.available for r in rows) else exitcodes.NO_BACKEND

@@ -102,15 +102,20 @@ def create(name: str) -> Backend:
 
 
 def resolve(name: str = "auto") -> Backend:
-    """Open the named backend, or for ``auto`` the first of gl, cl, cpu that really starts."""
+    """Open the named backend, or for ``auto`` the first of gl, cl on a GPU, else cpu."""
+    return resolve_explained(name)[0]
+
+
+def resolve_explained(name: str = "auto") -> tuple[Backend, list[str]]:
+    """:func:`resolve`, and why ``auto`` passed over the backends before the one it opened."""
     if name == "auto":
         name = os.environ.get("SATBAKE_BACKEND", "auto")
     if name != "auto":
         try:
-            return create(name)
+            return create(name), []
         except ImportError as exc:
             raise BackendUnavailable(f"backend {name!r} is not installed: {exc}") from exc
-    reasons = []
+    reasons: list[str] = []
     for candidate in AUTO_ORDER:
         if candidate != "cpu" and gpu_device_nodes() is False:
             reasons.append(f"{candidate}: no GPU device node (/dev/dri/renderD*, /dev/nvidia*)")
@@ -124,7 +129,7 @@ def resolve(name: str = "auto") -> Backend:
             reasons.append(f"{candidate}: {backend.device()} is a software device")
             backend.close()
             continue
-        return backend
+        return backend, reasons
     raise BackendUnavailable("no backend could start: " + "; ".join(reasons))
 
 
