@@ -89,8 +89,9 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
     rot = _to_source(source)
     key = ("dp", kind, table.shape, axes.tobytes(), rot.tobytes(), size, padding, k)
     if not _apply_cached(key, kind, table, k, out):
-        plan = _new_plan(key, out.size // 3 * k * k)
+        plan = _new_plan(out.size // 3 * k * k)
         _dp_kernel(kind, table, axes, rot, c, 2.0 / size, k, out, *plan)
+        _store_plan(key, plan)
     return out
 
 
@@ -103,8 +104,9 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
     k = int(supersample)
     key = ("cube", kind, table.shape, axes.tobytes(), rot.tobytes(), size, k)
     if not _apply_cached(key, kind, table, k, out):
-        plan = _new_plan(key, out.size // 3 * k * k)
+        plan = _new_plan(out.size // 3 * k * k)
         _cube_kernel(kind, table, axes, rot, basis, int(size), k, out, *plan)
+        _store_plan(key, plan)
     return out
 
 
@@ -136,17 +138,22 @@ def _apply_cached(
     return True
 
 
-def _new_plan(key: tuple[Any, ...], samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Arrays for the kernel to record a plan into (stored under ``key``), or empty ones when
-    the plan would take more than half of :data:`PLAN_CACHE_BYTES`."""
+def _new_plan(samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arrays for a kernel to record a plan into, or empty ones (record nothing) when the plan
+    would take more than half of :data:`PLAN_CACHE_BYTES`."""
     if samples * PLAN_BYTES_PER_SAMPLE > PLAN_CACHE_BYTES // 2:
         return np.zeros(0, np.int32), np.zeros((0, 2)), np.zeros(0)
-    plan = (np.empty(samples, np.int32), np.empty((samples, 2)), np.empty(samples))
+    return np.empty(samples, np.int32), np.empty((samples, 2)), np.empty(samples)
+
+
+def _store_plan(key: tuple[Any, ...], plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    """Keep a plan the kernel has completely recorded (never a partial one)."""
+    if not plan[2].size:
+        return
     with _plans_lock:
         _plans[key] = plan
         while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
             _plans.popitem(last=False)
-    return plan
 
 
 def clear_plans() -> None:

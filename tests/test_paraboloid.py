@@ -231,3 +231,20 @@ def test_resampling_plans_stay_within_their_budget(monkeypatch):
     resample.clear_plans()
     cube.from_source(load_probe(path), 32)
     assert not resample._plans
+
+
+def test_an_interrupted_resampling_keeps_no_plan(monkeypatch):
+    """A plan is stored only once its kernel has recorded all of it."""
+    from satbake import cube, resample
+    from satbake.probe import load_probe
+
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
+    resample.clear_plans()
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(resample, "_cube_kernel", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        cube.from_source(load_probe(SHARED_PROBES / "pmndrs_warehouse.exr"), 16)
+    assert not resample._plans
