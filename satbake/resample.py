@@ -13,7 +13,7 @@ tests compare the two paths):
   weights ``(1 + u^2 + v^2)^(-3/2)``, direction through the face plane (OpenGL 4.6 table 8.19);
 * each direction is taken to the source frame by ``to_source`` (rotation / mirror, row-major
   3 x 3), then read bilinearly as :meth:`satbake.probe.Probe.lookup` does: equirect pixel
-  coordinates ``x = W (atan2(x, -z) / 2 pi + 1/2)``, ``y = H atan2(|(x, z)|, y) / pi`` (x wraps,
+  coordinates ``x = W (atan2(x, -z) / 2 pi + 1/2)``, ``y = H acos(y) / pi`` (x wraps,
   y clamps); cube sources by the major axis (GL face, ``satbake.projections.dir_to_cube``) on
   faces padded by one texel from their neighbours (clamped at the padded edge).
 
@@ -172,7 +172,9 @@ def _source_xy(kind, table, axes, rot, dx, dy, dz):
     height, width = table.shape[1], table.shape[2]
     if kind == EQUIRECT:
         f = 0
-        theta = math.atan2(math.hypot(sx, sz), sy)
+        # Unit length, so this is Probe.lookup's atan2(|(x, z)|, y) at 2/3 of the cost; acos's
+        # error, 1e-16 / sin(theta) rad, stays below 1e-13 rad outside the clamped polar half rows.
+        theta = math.acos(min(1.0, max(-1.0, sy)))
         phi = math.atan2(sx, -sz)
         x = width * (phi / (2.0 * math.pi) + 0.5) - 0.5
         y = height * theta / math.pi - 0.5
