@@ -2,8 +2,9 @@
 
 :func:`bake_many` is what ``satbake bake`` runs.  Each probe is one :class:`Job`; jobs run in
 worker processes (:class:`WorkerPool`: ``concurrent.futures.ProcessPoolExecutor``, spawn start
-method) when there are several workers, else in this process.  A job starts only while the sum of
-the running jobs' :func:`estimate_memory` stays within the budget (``Settings.max_memory``, default
+method) when there are several workers, else in this process.  Jobs start largest estimate first
+(the small ones fill in at the end), each only while the sum of the running jobs'
+:func:`estimate_memory` stays within the budget (``Settings.max_memory``, default
 4 GiB); one job always runs, however large, and then runs alone.  Every job ends in a
 :class:`BakeResult`: a failing probe is reported and never stops the others.  A worker that dies
 (a crash in a native library, the OOM killer) fails only the job that killed it: the jobs that were
@@ -20,6 +21,7 @@ contains TEXT (worker processes only).
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures
 import contextlib
 import errno
@@ -331,6 +333,22 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 WORKER_PLAN_CACHE_MIB = 256  # satbake.resample plans a worker keeps for the probes after
 
 
+def _leave_worker() -> None:
+    """A worker's exit handler: flush the logs and leave with ``os._exit(0)``.
+
+    Registered when the worker starts, so the handlers of everything imported later (numba's)
+    run before it; what it skips is logging's own handler (done here) and the interpreter's
+    finalisation (unloading numba's compiled code, OpenEXR, OpenColorIO, numpy: 0.1-0.2 s, which
+    the pool's shutdown would wait for).  A worker reaches it only through a normal exit, after
+    the pool's shutdown sentinel, when its exit status is 0 anyway.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(0)
+
+
 def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
     install test faults, keep resampling plans for later probes of the same geometry
@@ -347,6 +365,7 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     spin; two workers' spinning BLAS threads on two cores made one 400-point eigenproblem take
     1.6 s instead of 20 ms.
     """
+    atexit.register(_leave_worker)
     os.environ.setdefault("SATBAKE_PLAN_CACHE_MIB", str(WORKER_PLAN_CACHE_MIB))
     from satbake.plans import plan_cache_bytes
 
@@ -647,6 +666,9 @@ def bake_many(
         for i, (p, t) in enumerate(zip(names, targets, strict=True))
     ]
     estimates = {i: estimate_memory(job.probe, settings) for i, job in queue}
+    # Largest first (longest-processing-time order, the estimate standing in for the time): the
+    # small probes fill in at the end, so the workers finish together.  Results keep input order.
+    queue.sort(key=lambda item: -estimates[item[0]])
     results: dict[int, BakeResult] = {}
     if workers == 1 or count <= 1:
         install_faults()
