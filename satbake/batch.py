@@ -35,7 +35,7 @@ import struct
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -330,6 +330,19 @@ def run_job(job: Job) -> BakeResult:
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+@contextlib.contextmanager
+def _blas_threads(threads: int) -> Iterator[None]:
+    """:data:`BLAS_THREAD_VARIABLES` set to ``threads`` where unset (a user's own win) while
+    workers are spawned, so they inherit them; this process's environment is restored."""
+    added = {var: str(threads) for var in BLAS_THREAD_VARIABLES if var not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for var in added:
+            os.environ.pop(var, None)
+
+
 WORKER_PLAN_CACHE_MIB = 256  # satbake.resample plans a worker keeps for the probes after
 
 
@@ -360,8 +373,8 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     them, and a parallel kernel then waits at its barrier for a thread the OS has preempted (a
     scheduler slice, milliseconds, per kernel).  :class:`WorkerPool` gives each worker
     ``cpu_count // jobs`` threads.  Their BLAS (numpy's OpenBLAS) gets as many through
-    :data:`BLAS_THREAD_VARIABLES`, which the pool sets in its own environment (unless already
-    set) before it spawns workers: BLAS reads them only when it loads, and its idle threads
+    :data:`BLAS_THREAD_VARIABLES`, which the pool sets (unless already set) only while it
+    spawns workers: BLAS reads them only when it loads, and its idle threads
     spin; two workers' spinning BLAS threads on two cores made one 400-point eigenproblem take
     1.6 s instead of 20 ms.
     """
@@ -537,8 +550,6 @@ class WorkerPool:
 
     def _start(self, job: Job, estimate: int, solo: bool) -> None:
         if self._executor is None:
-            for var in BLAS_THREAD_VARIABLES:  # read by the workers' BLAS when it loads
-                os.environ.setdefault(var, str(self._threads))
             self._executor = concurrent.futures.ProcessPoolExecutor(
                 max_workers=self.jobs,
                 mp_context=multiprocessing.get_context("spawn"),
@@ -546,7 +557,8 @@ class WorkerPool:
                 initargs=(*self._log, self._threads),
             )
         try:
-            future = self._executor.submit(run_job, job)
+            with _blas_threads(self._threads):  # submit is where the pool spawns workers
+                future = self._executor.submit(run_job, job)
         except concurrent.futures.process.BrokenProcessPool:
             self._reset()
             self._start(job, estimate, solo)

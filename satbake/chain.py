@@ -51,6 +51,7 @@ import numpy as np
 from satbake import paraboloid as pb
 from satbake.diffuse import (
     DETAIL_SH_ORDER,
+    MAX_LIGHTS,
     Environment,
     band_index,
     bilinear,
@@ -182,7 +183,6 @@ def plan_levels(
     return specs
 
 
-MAX_LIGHTS = 1024  # light extraction on N-texel faces (satbake.diffuse.decompose)
 WORKING_OVERSAMPLE = 2  # working_face_size: faces this many times the finest filtered level
 _CUBE_ONLY_OUTPUTS = frozenset({"chain", "irradiance", "sh"})
 
@@ -217,8 +217,8 @@ def working_face_size(settings: Any, base_size: int) -> int:
 
 
 def _max_lights(size: int, base_size: int) -> int:
-    """At most 1024 lights on N-texel faces, scaled by the texel count on smaller working faces
-    (the lights keep covering the same solid angle)."""
+    """At most :data:`~satbake.diffuse.MAX_LIGHTS` lights on N-texel faces, scaled by the texel
+    count on smaller working faces (the lights keep covering the same solid angle)."""
     return max(64, round(MAX_LIGHTS * (size / base_size) ** 2))
 
 

@@ -71,6 +71,7 @@ __all__ = [
 
 DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")
 LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec.709 luminance weights (the default working space)
+MAX_LIGHTS = 1024  # decompose: at most this many lights (the brightest texels above the cap)
 DETAIL_SH_ORDER = 32  # lmax of the smooth part removed before SAT filtering (1089 coeffs)
 BRUTE_SIZE = 64  # face size of the brute-force residual (texel 3.6 degrees at the face centre)
 PAPER_SIZE = 64  # face size of the paper's diffuse SAT lookup
@@ -287,7 +288,7 @@ def lookup(faces: np.ndarray, padding: int, dirs: np.ndarray) -> np.ndarray:
 
 @ignore_underflow
 def decompose(
-    faces: Faces, threshold: float = 8.0, max_lights: int = 1024, lmax: int = DETAIL_SH_ORDER
+    faces: Faces, threshold: float = 8.0, max_lights: int = MAX_LIGHTS, lmax: int = DETAIL_SH_ORDER
 ) -> Environment:
     """Split ``faces`` into lights, residual and the residual's SH (module docstring)."""
     data = np.ascontiguousarray(faces.data)
