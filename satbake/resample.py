@@ -19,16 +19,19 @@ tests compare the two paths):
 
 Rows run in parallel (``prange``); compiled once, cached on disk beside this module.
 
-**Plans.**  Where a bake reads the source depends only on the geometry (projection, source size,
-rotation / mirror, output size, padding, sub-samples), not on the pixels.  The first resampling of
-a geometry records, per sub-sample, the source face, pixel coordinates and weight (28 bytes); a
-later probe of the same geometry in the same process (batch workers, the watch daemon) replays
-them with only the bilinear reads, in the same order, so the result is bit-identical and the
-trigonometry (most of the cost) is skipped.  Plans are kept up to :data:`PLAN_CACHE_BYTES` in all
-(``$SATBAKE_PLAN_CACHE_MIB``; 0 by default, so a one-probe process pays nothing for recording;
-batch workers use 256 MiB), least recently used dropped first; a plan over half of it is not
-kept.  Measured here (one thread): an equirect 1024 x 512 to cube 512 takes 0.16 s, replayed
-0.04 s; to 256-texel faces with 3 x 3 sub-samples 0.10 s, replayed 0.025 s.
+**Plans.**  Where a bake reads the source depends only on the geometry (projection, rotation /
+mirror, output size, padding, sub-samples), not on the pixels, nor on the source's size: the
+reader finds a sub-sample's source face and its position ``(u, v)`` as fractions of that face
+first, and only then its pixel coordinates (``_pixel_xy``, linear in the source size).  The first
+resampling of a geometry records, per sub-sample, the face, ``(u, v)`` and weight (28 bytes); a
+later probe of the same geometry in the same process (batch workers, the watch daemon), of any
+size, replays them with only the bilinear reads, in the same order and the same arithmetic, so the
+result is bit-identical and the trigonometry (most of the cost) is skipped.  Plans are kept up
+to :data:`PLAN_CACHE_BYTES` in all (``$SATBAKE_PLAN_CACHE_MIB``; 0 by default, so a one-probe
+process pays nothing for recording; batch workers use 256 MiB), least recently used dropped
+first; a plan over half of it is not kept.  Measured here (one thread): an equirect 1024 x 512
+to cube 512 takes 0.16 s, replayed 0.04 s; to 256-texel faces with 3 x 3 sub-samples 0.10 s,
+replayed 0.025 s.
 """
 
 from __future__ import annotations
@@ -87,7 +90,7 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
     out = np.empty((2, c.size, c.size, 3), dtype=np.float32)
     k = int(supersample)
     rot = _to_source(source)
-    key = ("dp", kind, table.shape, axes.tobytes(), rot.tobytes(), size, padding, k)
+    key = ("dp", kind, table.shape[0], axes.tobytes(), rot.tobytes(), size, padding, k)
     if not _apply_cached(key, kind, table, k, out):
         plan = _new_plan(out.size // 3 * k * k)
         _dp_kernel(kind, table, axes, rot, c, 2.0 / size, k, out, *plan)
@@ -102,7 +105,7 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
     basis = np.ascontiguousarray(gl_basis(), dtype=np.float64)
     rot = _to_source(source)
     k = int(supersample)
-    key = ("cube", kind, table.shape, axes.tobytes(), rot.tobytes(), size, k)
+    key = ("cube", kind, table.shape[0], axes.tobytes(), rot.tobytes(), size, k)
     if not _apply_cached(key, kind, table, k, out):
         plan = _new_plan(out.size // 3 * k * k)
         _cube_kernel(kind, table, axes, rot, basis, int(size), k, out, *plan)
@@ -115,7 +118,7 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
 
 
 PLAN_CACHE_BYTES = plan_cache_bytes()  # all plans kept, least recently used dropped first
-PLAN_BYTES_PER_SAMPLE = 4 + 16 + 8  # face index, (x, y), weight
+PLAN_BYTES_PER_SAMPLE = 4 + 16 + 8  # face index, (u, v), weight
 
 _plans: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
 _plans_lock = threading.Lock()
@@ -163,33 +166,38 @@ def clear_plans() -> None:
 
 
 @numba.njit(cache=True, inline="always")
-def _source_xy(kind, table, axes, rot, dx, dy, dz):
-    """(face, x, y): where a world direction (unit length) reads the source, in pixel units with
-    texel centres at integers (see module doc)."""
+def _source_uv(kind, axes, rot, dx, dy, dz):
+    """(face, u, v): where a world direction (unit length) reads the source, as fractions of the
+    source face (independent of its size, so a plan serves every size; see module doc)."""
     sx = rot[0, 0] * dx + rot[0, 1] * dy + rot[0, 2] * dz
     sy = rot[1, 0] * dx + rot[1, 1] * dy + rot[1, 2] * dz
     sz = rot[2, 0] * dx + rot[2, 1] * dy + rot[2, 2] * dz
-    height, width = table.shape[1], table.shape[2]
     if kind == EQUIRECT:
         f = 0
         # Unit length, so this is Probe.lookup's atan2(|(x, z)|, y) at 2/3 of the cost; acos's
         # error, 1e-16 / sin(theta) rad, stays below 1e-13 rad outside the clamped polar half rows.
-        theta = math.acos(min(1.0, max(-1.0, sy)))
-        phi = math.atan2(sx, -sz)
-        x = width * (phi / (2.0 * math.pi) + 0.5) - 0.5
-        y = height * theta / math.pi - 0.5
-    else:  # the first major axis, as numpy's argmax; padded faces: pixel + 1
+        u = math.atan2(sx, -sz) / (2.0 * math.pi) + 0.5
+        v = math.acos(min(1.0, max(-1.0, sy))) / math.pi
+    else:  # the first major axis, as numpy's argmax
         ax, ay, az = abs(sx), abs(sy), abs(sz)
         axis = 0 if (ax >= ay and ax >= az) else (1 if ay >= az else 2)
         d = (sx, sy, sz)
         major = d[axis]
         f = 2 * axis + (1 if major < 0.0 else 0)
-        sc = axes[f, 1] * d[int(axes[f, 0])] / abs(major)
-        tc = axes[f, 3] * d[int(axes[f, 2])] / abs(major)
-        size = width - 2
-        x = 0.5 * size * (sc + 1.0) + 1.0 - 0.5
-        y = 0.5 * size * (tc + 1.0) + 1.0 - 0.5
-    return f, x, y
+        u = 0.5 * (axes[f, 1] * d[int(axes[f, 0])] / abs(major) + 1.0)
+        v = 0.5 * (axes[f, 3] * d[int(axes[f, 2])] / abs(major) + 1.0)
+    return f, u, v
+
+
+@numba.njit(cache=True, inline="always")
+def _pixel_xy(kind, table, u, v):
+    """Pixel coordinates (texel centres at integers) of face fractions (u, v) in ``table``:
+    equirect ``(W u - 1/2, H v - 1/2)``; padded cube faces ``(S u + 1/2, S v + 1/2)``, S = W - 2."""
+    height, width = table.shape[1], table.shape[2]
+    if kind == EQUIRECT:
+        return width * u - 0.5, height * v - 0.5
+    size = width - 2
+    return size * u + 0.5, size * v + 0.5
 
 
 @numba.njit(cache=True, inline="always")
@@ -226,19 +234,20 @@ def _bilinear_add(kind, table, f, x, y, acc, weight):
 
 
 @numba.njit(cache=True, inline="always")
-def _sample(kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w):
+def _sample(kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w):
     """Read one sub-sample into ``acc``; record it as sample n when the plan arrays are given."""
-    f, x, y = _source_xy(kind, table, axes, rot, dx, dy, dz)
+    f, u, v = _source_uv(kind, axes, rot, dx, dy, dz)
+    x, y = _pixel_xy(kind, table, u, v)
     _bilinear_add(kind, table, f, x, y, acc, weight)
     if plan_w.size:
         plan_f[n] = f
-        plan_xy[n, 0] = x
-        plan_xy[n, 1] = y
+        plan_uv[n, 0] = u
+        plan_uv[n, 1] = v
         plan_w[n] = weight
 
 
 @numba.njit(parallel=True, cache=True)
-def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_xy, plan_w):
+def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_uv, plan_w):
     m = coords.size
     for row in numba.prange(2 * m):
         face = row // m
@@ -258,7 +267,7 @@ def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_xy, p
                     weight = 4.0 * inv * inv
                     dx, dy, dz = 2.0 * s * inv, sign * (1.0 - r2) * inv, 2.0 * t * inv
                     _sample(
-                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w
+                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w
                     )
                     total += weight
                     n += 1
@@ -267,7 +276,7 @@ def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_xy, p
 
 
 @numba.njit(parallel=True, cache=True)
-def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_xy, plan_w):
+def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_uv, plan_w):
     for row in numba.prange(6 * size):
         face = row // size
         j = row - face * size
@@ -280,7 +289,7 @@ def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_xy, p
                 for a in range(k):
                     dx, dy, dz, weight = texel_sample(basis, face, i, j, a, b, k, size)
                     _sample(
-                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_xy, plan_w
+                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w
                     )
                     total += weight
                     n += 1
@@ -289,14 +298,15 @@ def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_xy, p
 
 
 @numba.njit(parallel=True, cache=True)
-def _apply_kernel(kind, table, plan_f, plan_xy, plan_w, k2, out):
+def _apply_kernel(kind, table, plan_f, plan_uv, plan_w, k2, out):
     """``out[texel]``: the plan's ``k2`` recorded sub-samples per texel, read and weighted in
     the order the kernels above read them (so the result is bit-identical)."""
     for texel in numba.prange(out.shape[0]):
         acc = np.zeros(3)
         total = 0.0
         for n in range(texel * k2, (texel + 1) * k2):
-            _bilinear_add(kind, table, plan_f[n], plan_xy[n, 0], plan_xy[n, 1], acc, plan_w[n])
+            x, y = _pixel_xy(kind, table, plan_uv[n, 0], plan_uv[n, 1])
+            _bilinear_add(kind, table, plan_f[n], x, y, acc, plan_w[n])
             total += plan_w[n]
         for ch in range(3):
             out[texel, ch] = acc[ch] / total

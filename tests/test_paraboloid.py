@@ -209,6 +209,40 @@ def test_resampling_plans_replay_bit_identically(monkeypatch, source):
     resample.clear_plans()
 
 
+@pytest.mark.parametrize("source", ["equirect", "cross-h"])
+def test_a_plan_serves_sources_of_every_size(monkeypatch, source):
+    """Plans hold face fractions, not pixels: a plan recorded on one source replays on a source
+    of another size (same projection and sub-samples) bit-identically to resampling it directly,
+    and no second plan is recorded."""
+    from satbake import cube, resample
+    from satbake.probe import load_probe
+
+    if source == "equirect":
+        big = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr")  # 1024 x 512
+        small = load_probe(SHARED_PROBES / "pmndrs_warehouse.exr")  # 512 x 256
+    else:
+        big, small = _cube_probe(0.0, False), _cube_probe(0.0, False)
+        small = dataclasses.replace(small, pixels=np.ascontiguousarray(small.pixels[:, ::2, ::2]))
+    assert big.pixels.shape != small.pixels.shape
+
+    def resampled(probe):
+        return pb.to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, cube.from_source(
+            probe, 32, max_sub=2
+        )
+
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 0)
+    resample.clear_plans()
+    direct = resampled(small)
+    monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
+    resampled(big)  # records
+    assert len(resample._plans) == 2
+    replayed = resampled(small)
+    assert len(resample._plans) == 2
+    for a, b in zip(direct, replayed, strict=True):
+        assert np.array_equal(a, b)
+    resample.clear_plans()
+
+
 def test_resampling_plans_stay_within_their_budget(monkeypatch):
     """Least recently used plans go first; a plan over half the budget is not kept."""
     from satbake import cube, resample
