@@ -301,6 +301,26 @@ def test_non_power_of_two_chain_rounds_down(tmp_path):
         engine_formats.check_cube_levels([np.zeros((6, s, s, 3)) for s in (10, 5, 5)])
 
 
+@pytest.mark.parametrize("pixel_type", ["half", "float"])
+def test_rgba_texels_check_every_value_and_keep_them(pixel_type):
+    """One NaN or infinity anywhere is refused; the largest finite float32 everywhere is not (its
+    float64 sum cannot overflow); texels are the input (clamped to +-65504 for half), alpha 1."""
+    rng = np.random.default_rng(5)
+    level = rng.normal(0.0, 1e5, (6, 8, 8, 3)).astype(np.float32)
+    rgba = engine_formats.rgba_texels(level, pixel_type)
+    expect = np.clip(level, -65504.0, 65504.0) if pixel_type == "half" else level
+    assert rgba.dtype == np.dtype("<f2" if pixel_type == "half" else "<f4")
+    assert np.array_equal(rgba[..., :3], expect.astype(rgba.dtype)) and np.all(rgba[..., 3] == 1)
+    huge = np.full((6, 8, 8, 3), np.finfo(np.float32).max, np.float32)
+    engine_formats.rgba_texels(huge, pixel_type)
+    for bad in (np.nan, np.inf, -np.inf):
+        for index in ((0, 0, 0, 0), (5, 7, 7, 2), (3, 2, 6, 1)):
+            broken = level.copy()
+            broken[index] = bad
+            with pytest.raises(ValueError, match="finite"):
+                engine_formats.rgba_texels(broken, pixel_type)
+
+
 def test_bad_arrays_and_options(tmp_path):
     good = [np.zeros((6, 4, 4, 3), np.float32)]
     with pytest.raises(ValueError, match=r"expected an array \[6, S, S, 3\]"):
