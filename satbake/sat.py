@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 
 if TYPE_CHECKING:
@@ -170,19 +171,61 @@ def plan_encoding(
     w_max = width_cap if max_width is None else int(max_width)
     if not 1 <= w_max <= width_cap:
         raise ValueError(f"max_width {w_max} must be in [1, {width_cap}] for a {m}-texel table")
-    data = np.asarray(image, dtype=np.float64).reshape(-1, image.shape[-1])
-    mean = data.mean(axis=0)
+    data = np.asarray(image).reshape(-1, image.shape[-1])
+    if data.dtype not in (np.float32, np.float64):
+        data = data.astype(np.float64)
+    mean = data.mean(axis=0, dtype=np.float64)
     if encoding == "float64":
         return EncodingPlan(encoding, order, mean, max_width=w_max)
     if encoding == "paper":
         return EncodingPlan(
             encoding, order, mean.astype(np.float32).astype(np.float64), max_width=w_max
         )
-    plan = _plan_wrap(data, mean, order, w_max, 64)
+    extents = _extents(data, mean)
+    plan = _plan_wrap(data, mean, order, w_max, 64, extents)
     relative = PRECISION_RELATIVE if precision is None else float(precision)
-    if _needs_128_bits(image, data, plan, relative):
-        return _plan_wrap(data, mean, order, w_max, 128)
+    if _needs_128_bits(image, data, plan, relative, extents):
+        return _plan_wrap(data, mean, order, w_max, 128, extents)
     return plan
+
+
+@numba.njit(cache=True)
+def _extents_kernel(data: np.ndarray, mean: np.ndarray) -> np.ndarray:  # pragma: no cover
+    channels = data.shape[1]
+    out = np.zeros((4, channels))
+    out[0, :] = np.inf
+    for k in range(data.shape[0]):
+        for c in range(channels):
+            x = float(data[k, c])
+            deviation = abs(x - mean[c])
+            out[0, c] = min(out[0, c], x)
+            out[1, c] = max(out[1, c], abs(x))
+            out[2, c] = max(out[2, c], deviation)
+            out[3, c] += deviation
+    return out
+
+
+def _extents(data: np.ndarray, mean: np.ndarray) -> np.ndarray:
+    """``[4, C]`` per channel of ``data [K, C]`` (float32 or float64, read as float64): the
+    lowest value, ``max |x|``, ``max |x - mean|`` and ``sum |x - mean|``, in one compiled pass
+    (numpy needed eight, most of a table's planning time).  Empty data: zeros."""
+    if not data.shape[0]:
+        return np.zeros((4, data.shape[1]))
+    return _extents_kernel(np.ascontiguousarray(data), np.ascontiguousarray(mean))
+
+
+@numba.njit(cache=True)
+def _quantised_extent(
+    data: np.ndarray, c: int, step: float, m_q: float
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """``max`` and ``sum`` of ``|rint(x / step) - m_q|`` over channel ``c`` of ``data``."""
+    q_max = 0.0
+    q_sum = 0.0
+    for k in range(data.shape[0]):
+        q = abs(np.rint(float(data[k, c]) / step) - m_q)
+        q_max = max(q_max, q)
+        q_sum += q
+    return q_max, q_sum
 
 
 PRECISION_WIDTH = 5
@@ -194,20 +237,25 @@ scale: the darkest ``PRECISION_WIDTH`` box mean of a non-negative channel (a 10x
 
 
 def _needs_128_bits(
-    image: np.ndarray, data: np.ndarray, plan: EncodingPlan, relative: float = PRECISION_RELATIVE
+    image: np.ndarray,
+    data: np.ndarray,
+    plan: EncodingPlan,
+    relative: float = PRECISION_RELATIVE,
+    extents: np.ndarray | None = None,
 ) -> bool:
     """The precision rule (docs/encodings.md): 64-bit words unless their step loses
     ``PRECISION_RELATIVE`` of some channel's scale.  A non-negative channel's scale is its darkest
     ``PRECISION_WIDTH`` box mean (relative error of every filter result of width >= 5; the darkest
     texel bounds it below, so the box is only computed when the texel test fails); a signed
     channel's (e.g. a residual's) is its peak ``max |x|`` (it has no relative error to keep).
-    All-zero channels need nothing."""
+    All-zero channels need nothing.  ``extents``: :func:`_extents` of ``data``, if known."""
     assert plan.step is not None
     if not data.size:
         return False
+    if extents is None:
+        extents = _extents(data, data.mean(axis=0, dtype=np.float64))
     half = plan.step / 2.0
-    lowest = data.min(axis=0)
-    peak = np.abs(data).max(axis=0)
+    lowest, peak = extents[0], extents[1]
     signed = lowest < 0.0
     if np.any(signed & (half > relative * peak)):
         return True
@@ -234,30 +282,36 @@ def _darkest_box(image: np.ndarray, width: int) -> np.ndarray:
 
 
 def _plan_wrap(
-    data: np.ndarray, mean: np.ndarray, order: int, w_max: int, bits: int
+    data: np.ndarray,
+    mean: np.ndarray,
+    order: int,
+    w_max: int,
+    bits: int,
+    extents: np.ndarray | None = None,
 ) -> EncodingPlan:
-    """Power-of-two steps per channel: the finest for which every filter result fits in bits - 1."""
+    """Power-of-two steps per channel: the finest for which every filter result fits in bits - 1.
+
+    ``data [K, C]``; ``extents``: :func:`_extents` of it, if known."""
     kmax = _peak_kernel_weight(order, w_max)
-    count = data.shape[0]
+    if extents is None:
+        extents = _extents(data, mean)
+    data = np.ascontiguousarray(data)
     steps, offsets_q = [], []
-    columns = np.ascontiguousarray(data.T)  # contiguous per-channel reductions
     for c in range(data.shape[1]):
-        col = columns[c]
-        deviation = np.abs(col - mean[c])
-        spread = float(np.max(deviation)) if count else 0.0
-        total = float(np.sum(deviation))
+        peak, spread, total = (float(x) for x in extents[1:, c])
         # A-priori bound on |sum K (x) K g| (sat-math.md 3.3), in image units.
         bound = min(spread * float(w_max) ** (2 * order), total * kmax * kmax)
         bound = max(bound, 2.0**-100)
         e = math.ceil(math.log2(bound)) - (bits - 3)  # one sign bit, two margin bits
         # rint(F / step) and m must fit an int64 so every backend forms q exactly.
-        e = max(e, math.ceil(math.log2(max(float(np.max(np.abs(col))), 2.0**-100))) - 61)
+        e = max(e, math.ceil(math.log2(max(peak, 2.0**-100))) - 61)
         e = max(e, -100)  # keep F / step inside float32 range on the GPU
         while True:
             step = 2.0**e
             m_q = int(np.rint(mean[c] / step))
-            q = np.abs(np.rint(col / step) - m_q)
-            q_max, q_sum = float(np.max(q)), float(np.sum(q))
+            q_max, q_sum = (
+                _quantised_extent(data, c, step, float(m_q)) if data.shape[0] else (0.0, 0.0)
+            )
             r_bound = min(q_max * float(w_max) ** (2 * order), q_sum * kmax * kmax)
             if r_bound < 2.0 ** (bits - 2) and q_max < 2.0**62:
                 break

@@ -183,3 +183,35 @@ def test_wrap_uses_128_bits_where_64_would_lose_relative_precision():
     table = sat.SatTable(sat.reference_table(dark, plan), plan)
     got = table.sample(np.array([100]), np.array([100]), 5)[0, 0]
     assert abs(got - np.float32(1e-4)) <= plan.step[0] / 2 + 1e-4 * 2.0**-50
+
+
+def test_compiled_plan_statistics_equal_their_numpy_definitions(rng):
+    """``sat._extents`` and ``sat._quantised_extent`` (one compiled pass each) against numpy:
+    minima and maxima exactly; sums to the summation-order bound K eps sum |x| (K terms)."""
+    data = (rng.normal(size=(4096, 3)) * rng.lognormal(0.0, 4.0, size=(4096, 3))).astype(np.float32)
+    wide = data.astype(np.float64)
+    mean = wide.mean(axis=0)
+    ext = sat._extents(data, mean)
+    deviation = np.abs(wide - mean)
+    assert np.array_equal(ext[0], wide.min(axis=0))
+    assert np.array_equal(ext[1], np.abs(wide).max(axis=0))
+    assert np.array_equal(ext[2], deviation.max(axis=0))
+    bound = 4096 * np.finfo(np.float64).eps * deviation.sum(axis=0)
+    assert np.all(np.abs(ext[3] - deviation.sum(axis=0)) <= bound)
+    assert np.array_equal(sat._extents(data[:0], mean), np.zeros((4, 3)))
+    for c in range(3):
+        step = 2.0 ** (math.floor(math.log2(float(np.abs(wide[:, c]).max()))) - 20)
+        m_q = float(np.rint(mean[c] / step))
+        q = np.abs(np.rint(wide[:, c] / step) - m_q)
+        q_max, q_sum = sat._quantised_extent(data, c, step, m_q)
+        assert q_max == q.max() and abs(q_sum - q.sum()) <= 4096 * np.finfo(float).eps * q.sum()
+
+
+def test_plans_of_float32_and_float64_copies_agree(rng):
+    """plan_encoding reads float32 images without a float64 copy: the same plan either way."""
+    image = (rng.normal(size=(96, 96, 4)) * 1e3).astype(np.float32)
+    for order in (1, 2, 3):
+        a = sat.plan_encoding(image, order, "wrap")
+        b = sat.plan_encoding(image.astype(np.float64), order, "wrap")
+        assert a.bits == b.bits and np.array_equal(a.step, b.step)
+        assert np.array_equal(a.offset_q, b.offset_q)
