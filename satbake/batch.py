@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from satbake.errors import SatbakeError
-from satbake.settings import Settings
+from satbake.settings import Settings, padding_for
 
 __all__ = [
     "PROBE_SUFFIXES",
@@ -193,8 +193,6 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
     parsed here in Python (:func:`image_size`), never by a native library in the calling process,
     so a malicious file cannot crash the scheduler; an unknown header gives the baseline.
     """
-    from satbake.paraboloid import padding_for
-
     path = os.fspath(probe).replace("{face}", "px")
     width, height = image_size(path) or (0, 0)
     if not width:

@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from satbake import __version__
+from satbake.config import CACHE_DIRNAME
 from satbake.manifest import MANIFEST_NAME
 from satbake.sat import EncodingPlan, SatTable
 from satbake.settings import Settings
@@ -66,7 +67,6 @@ __all__ = [
     "result_class",
 ]
 
-CACHE_DIRNAME = ".satbake-cache"
 CACHE_FORMAT = 1
 NOT_OUTPUT_FIELDS = frozenset({"backend", "max_memory"})
 TABLE_OUTPUTS = frozenset({"sat", "chain"})

@@ -38,6 +38,7 @@ else:  # pragma: no cover - Python 3.10 needs the tomli backport
     import tomli as tomllib
 
 __all__ = [
+    "CACHE_DIRNAME",
     "ENV_PREFIX",
     "Config",
     "PipelineOptions",
@@ -49,6 +50,7 @@ __all__ = [
 
 ENV_PREFIX = "SATBAKE_"
 CONFIG_FILE = "satbake.toml"
+CACHE_DIRNAME = ".satbake-cache"  # the content cache's folder under OUT by default (satbake.cache)
 PYPROJECT = "pyproject.toml"
 _NONE_WORDS = ("", "none", "auto", "null")
 _TRUE = ("1", "true", "yes", "on")

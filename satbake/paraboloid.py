@@ -27,6 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
+from satbake.settings import padding_for  # the padding rule; re-exported here
+
 FRONT, BACK = 0, 1
 FACE_NAMES = ("front", "back")
 
@@ -136,11 +138,6 @@ def disc_solid_angles(size: int, padding: int, samples: int = 256) -> np.ndarray
         out[j, i] = np.sum(_strip_integral(s, t0, t1), axis=1) * (2.0 * half / samples)
     out.flags.writeable = False
     return out
-
-
-def padding_for(order: int, max_width: int) -> int:
-    """P >= n (w_max + 1) / 2 + 1 (conventions.md section 3)."""
-    return -(-order * (max_width + 1) // 2) + 1
 
 
 @dataclass(frozen=True)

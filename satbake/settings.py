@@ -15,7 +15,29 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from satbake.errors import SettingsError
-from satbake.sat import ENCODINGS, ORDERS
+
+# The names the CLI and the validation below need, kept here so that building the command line (the
+# batch parent, before it spawns its workers) imports neither numpy nor numba; each repeats its
+# owner's tuple (tests compare them).
+ENCODINGS = ("float64", "paper", "wrap")  # satbake.sat.ENCODINGS
+ORDERS = (1, 2, 3)  # satbake.sat.ORDERS
+PROJECTIONS = (  # satbake.probe.PROJECTIONS
+    "equirect",
+    "cross-h",
+    "cross-v",
+    "strip-h",
+    "strip-v",
+    "faces",
+    "angular",
+    "mirrorball",
+)
+BACKEND_NAMES = ("auto", "gl", "cl", "cpu")  # satbake.backends.BACKEND_NAMES
+
+
+def padding_for(order: int, max_width: int) -> int:
+    """P >= n (w_max + 1) / 2 + 1 (conventions.md section 3); also ``satbake.paraboloid``'s."""
+    return -(-order * (max_width + 1) // 2) + 1
+
 
 OUTPUT_KINDS = ("faces", "sat", "chain", "irradiance", "sh", "shader", "brdf_lut", "preview")
 FORMATS = ("exr", "ktx2", "dds")  # containers of cube chains / irradiance (EXR always written)

@@ -243,3 +243,37 @@ def test_json_summary_is_the_only_stdout(tmp_path, capsys, jobs):
     )
     assert code == exitcodes.OK
     json.loads(capsys.readouterr().out)  # nothing else on stdout
+
+
+def test_the_batch_parent_spawns_its_workers_before_any_heavy_import(tmp_path):
+    """The parent of a batch parses, plans and spawns without numpy, numba or the image libraries
+    (each worker imports them itself; in the parent they only delayed the workers by ~0.25 s):
+    a real `satbake bake --jobs 2` records what it had imported at its first submit."""
+    probes = [_probe(tmp_path / f"p{i}.exr", 1.0 + i) for i in range(2)]
+    record = tmp_path / "imported.json"
+    script = f"""
+import concurrent.futures, json, sys
+original = concurrent.futures.ProcessPoolExecutor.submit
+def submit(self, *args, **kwargs):
+    heavy = ("numpy", "numba", "OpenImageIO", "PyOpenColorIO", "OpenEXR")
+    seen = sorted({{m.split(".")[0] for m in sys.modules}} & set(heavy))
+    with open({str(record)!r}, "w") as out:
+        json.dump(seen, out)
+    concurrent.futures.ProcessPoolExecutor.submit = original
+    return original(self, *args, **kwargs)
+concurrent.futures.ProcessPoolExecutor.submit = submit
+from satbake_cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")])}
+    flags = ["-o", str(tmp_path / "o"), "-q", "--face-size", "16", "--backend", "cpu"]
+    flags += ["--outputs", "faces", "--jobs", "2"]
+    result = subprocess.run(
+        [sys.executable, "-c", script, "bake", *map(str, probes), *flags],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == exitcodes.OK, result.stderr
+    assert json.loads(record.read_text()) == []

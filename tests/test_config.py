@@ -160,3 +160,15 @@ def test_cli_reads_the_config_of_the_working_directory(tmp_path, monkeypatch, ca
     )
     assert code == exitcodes.OK
     assert json.loads(capsys.readouterr().out)["results"][0]["ok"]
+
+
+def test_light_names_repeat_their_owners():
+    """satbake.settings / satbake.config keep copies of names the CLI needs without importing
+    numpy or numba (tests/test_batch.py); each must equal its owner's."""
+    from satbake import backends, cache, config, paraboloid, probe, sat, settings
+
+    assert settings.ENCODINGS == sat.ENCODINGS and settings.ORDERS == sat.ORDERS
+    assert settings.PROJECTIONS == probe.PROJECTIONS
+    assert settings.BACKEND_NAMES == backends.BACKEND_NAMES
+    assert paraboloid.padding_for is settings.padding_for
+    assert cache.CACHE_DIRNAME == config.CACHE_DIRNAME

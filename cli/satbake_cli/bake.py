@@ -54,17 +54,17 @@ def _bytes(text: str) -> int:
 
 def add_settings_arguments(p: argparse.ArgumentParser) -> None:
     """Flags that map one-to-one onto :class:`satbake.settings.Settings` fields."""
-    from satbake.backends import BACKEND_NAMES
-    from satbake.probe import PROJECTIONS
-    from satbake.sat import ENCODINGS
     from satbake.settings import (
+        BACKEND_NAMES,
         BRDF_LUT_VARIANTS,
         CHAIN_LOBES,
         CHAIN_METHODS,
         DIFFUSE_METHODS,
+        ENCODINGS,
         EXR_COMPRESSIONS,
         PIXEL_TYPES,
         PREVIEW_FORMATS,
+        PROJECTIONS,
         QUALITIES,
     )
 
@@ -297,7 +297,7 @@ def needs_from_args(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from satbake import batch
-    from satbake.cache import CACHE_DIRNAME
+    from satbake.config import CACHE_DIRNAME
 
     config = config_from_args(args, jobs=args.jobs, cache_dir=args.cache_dir)
     settings, options = config.settings, config.options
