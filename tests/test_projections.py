@@ -273,3 +273,15 @@ def test_layout_face_size_rejects_misfits():
     assert proj.layout_face_size("cross-h", 63, 48) is None
     assert proj.layout_face_size("strip-v", 8, 47) is None
     assert proj.layout_face_size("cross-v", 2, 3) is None
+
+
+@pytest.mark.parametrize("size", [1, 2, 5, 16, 33])
+def test_cached_texel_directions_are_cube_to_dir_at_the_centres(size):
+    """satbake.cube.texel_directions (compiled) is cube_to_dir at every texel centre, bit for
+    bit, unit length, and read-only."""
+    from satbake import cube
+
+    dirs = cube.texel_directions(size)
+    assert np.array_equal(dirs, cube.cube_directions(size, 1)[:, :, :, 0])
+    assert np.allclose(np.linalg.norm(dirs, axis=-1), 1.0, rtol=0, atol=4e-16)
+    assert not dirs.flags.writeable
