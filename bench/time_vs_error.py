@@ -197,6 +197,12 @@ def write_hdr(pixels: np.ndarray, path: Path) -> None:
     out.close()
 
 
+def settle() -> None:
+    """Before every timed run (untimed): write back the page cache's dirty data (``os.sync``), so
+    the outputs of earlier runs (tens of MB each) are not flushed to disk during this one."""
+    os.sync()
+
+
 def run_peer(
     peer: dict[str, Any], hdr: Path, out: Path, samples: int, cube: int, cwd: Path
 ) -> float:
@@ -220,6 +226,7 @@ def run_peer(
         "R32G32B32A32_SFLOAT",
     ]
     env = {**os.environ, **peer["env"]}
+    settle()
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
     elapsed = time.perf_counter() - start
@@ -266,6 +273,7 @@ def run_satbake(inputs: list[Path], out: Path, cube: int, variant: Variant) -> f
         "none",
         *QUALITIES[variant.quality],
     ]
+    settle()
     start = time.perf_counter()
     proc = subprocess.run(cmd, env=satbake_env(), capture_output=True, text=True)
     elapsed = time.perf_counter() - start
