@@ -326,13 +326,22 @@ def run_job(job: Job) -> BakeResult:
 
 
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+HUGEPAGE_VARIABLE = "NUMPY_MADVISE_HUGEPAGE"
+"""Set to 0 for satbake's own processes (the CLI, batch workers) unless already set: numpy asks
+for transparent huge pages for every array of 4 MB or more, and where the kernel's THP ``defrag``
+is ``madvise`` (Debian's and Ubuntu's default) a page fault in such an array may compact memory
+synchronously; on the development VM that stalled a bake's 33 MB KTX2 texels for 0.1-0.2 s in
+two bakes of three (docs/decisions.md 18).  A library caller's own process is left alone."""
 
 
 @contextlib.contextmanager
-def _blas_threads(threads: int) -> Iterator[None]:
-    """:data:`BLAS_THREAD_VARIABLES` set to ``threads`` where unset (a user's own win) while
-    workers are spawned, so they inherit them; this process's environment is restored."""
+def _worker_environment(threads: int) -> Iterator[None]:
+    """While workers are spawned, so they inherit them: :data:`BLAS_THREAD_VARIABLES` set to
+    ``threads`` and :data:`HUGEPAGE_VARIABLE` to 0, each only where unset (a user's own win);
+    this process's environment is restored afterwards."""
     added = {var: str(threads) for var in BLAS_THREAD_VARIABLES if var not in os.environ}
+    if HUGEPAGE_VARIABLE not in os.environ:
+        added[HUGEPAGE_VARIABLE] = "0"
     os.environ.update(added)
     try:
         yield
@@ -555,7 +564,7 @@ class WorkerPool:
                 initargs=(*self._log, self._threads),
             )
         try:
-            with _blas_threads(self._threads):  # submit is where the pool spawns workers
+            with _worker_environment(self._threads):  # submit is where the pool spawns workers
                 future = self._executor.submit(run_job, job)
         except concurrent.futures.process.BrokenProcessPool:
             self._reset()

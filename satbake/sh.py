@@ -299,6 +299,8 @@ def sh_evaluate_reflected(coeffs: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     lmax = math.isqrt(coeffs.shape[0]) - 1
     order, starts, signs = _reflection_classes(lmax)
     d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
+    if not d.flags.writeable:  # (cached directions): one compiled specialisation, not two
+        d = d.copy()
     channels = coeffs.shape[1]
     by_class = np.zeros((-(-channels // 3) * 3, order.size))  # channels padded to threes
     by_class[:channels] = np.asarray(coeffs, dtype=np.float64)[order].T

@@ -277,3 +277,42 @@ sys.exit(main(sys.argv[1:]))
     )
     assert result.returncode == exitcodes.OK, result.stderr
     assert json.loads(record.read_text()) == []
+
+
+def test_workers_get_their_environment_and_the_caller_keeps_its_own(monkeypatch):
+    """While workers spawn: one BLAS thread per worker's share of the CPUs and numpy's huge-page
+    requests off, each only where the caller has not set it; the caller's environment after."""
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.delenv(batch.HUGEPAGE_VARIABLE, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")  # the user's own value wins
+    before = dict(os.environ)
+    with batch._worker_environment(3):
+        assert os.environ["OPENBLAS_NUM_THREADS"] == "3" and os.environ["OMP_NUM_THREADS"] == "7"
+        assert os.environ[batch.HUGEPAGE_VARIABLE] == "0"
+    assert dict(os.environ) == before
+
+
+def test_the_command_turns_numpy_huge_pages_off_unless_told(monkeypatch):
+    """`satbake` (satbake_cli.entry) sets NUMPY_MADVISE_HUGEPAGE=0 before numpy loads, unless the
+    user set it; the exit code is main's."""
+    import satbake_cli
+
+    seen = []
+
+    def fake_main():
+        seen.append(os.environ.get("NUMPY_MADVISE_HUGEPAGE"))
+        return 3
+
+    def fake_exit(code):
+        raise SystemExit(code)
+
+    monkeypatch.setattr(satbake_cli, "main", fake_main)
+    monkeypatch.setattr(satbake_cli.os, "_exit", fake_exit)
+    for user, expected in ((None, "0"), ("1", "1")):
+        if user is None:
+            monkeypatch.delenv("NUMPY_MADVISE_HUGEPAGE", raising=False)
+        else:
+            monkeypatch.setenv("NUMPY_MADVISE_HUGEPAGE", user)
+        with pytest.raises(SystemExit) as exit_info:
+            satbake_cli.entry()
+        assert exit_info.value.code == 3 and seen[-1] == expected

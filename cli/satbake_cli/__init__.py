@@ -75,8 +75,11 @@ def entry() -> NoReturn:
     before :func:`main` returned, and the interpreter's finalisation (unloading numba's
     compiled code, OpenEXR, OpenColorIO, numpy: 0.1-0.2 s here) would only add to a cold
     bake's wall time.  With worker processes it exits normally, so multiprocessing's own
-    clean-up runs.
+    clean-up runs.  numpy's transparent-huge-page requests are off in this process unless
+    ``NUMPY_MADVISE_HUGEPAGE`` is set (:data:`satbake.batch.HUGEPAGE_VARIABLE`; numpy reads it
+    when it is first imported, which building the command line does not do).
     """
+    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     code = main()
     if "concurrent.futures.process" in sys.modules or "multiprocessing.pool" in sys.modules:
         raise SystemExit(code)
