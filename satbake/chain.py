@@ -216,6 +216,21 @@ def working_face_size(settings: Any, base_size: int) -> int:
     return size
 
 
+def cube_level_sizes(settings: Any, base_size: int) -> list[int]:
+    """Cube face size of every chain level :func:`bake_stage` writes for ``settings`` and a bake of
+    face size ``base_size`` (:func:`cube_level_size`; level 0's is ``cube.cube_size(N)``)."""
+    from satbake import cube
+
+    specs = plan_levels(
+        settings.lobe,
+        roughness_levels(settings.levels, settings.roughness),
+        base_size,
+        chain_method=settings.chain_method,
+        quality=settings.quality,
+    )
+    return [cube_level_size(spec, cube.cube_size(base_size)) for spec in specs]
+
+
 def _max_lights(size: int, base_size: int) -> int:
     """At most :data:`~satbake.diffuse.MAX_LIGHTS` lights on N-texel faces, scaled by the texel
     count on smaller working faces (the lights keep covering the same solid angle)."""
@@ -824,6 +839,7 @@ def bake_stage(
     source: Any = None,
     base_size: int | None = None,
     written: dict[str, dict[str, np.ndarray]] | None = None,
+    on_cube: Any = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     """Write the ``chain``, ``irradiance`` and ``sh`` outputs of ``settings`` into ``folder``.
 
@@ -831,7 +847,9 @@ def bake_stage(
     ``base_size``: the bake's face size N when ``faces`` are smaller working faces
     (:func:`working_face_size`); levels and cube sizes are planned from it.  ``written``, when
     given, receives every EXR's arrays (file name -> part -> float32 array, exactly what the file
-    holds) so later stages need not read them back.
+    holds) so later stages need not read them back.  ``on_cube(k, data)``, when given, is called
+    on the writer thread with every chain level's cube ``[6, S_k, S_k, 3]`` (e.g. a
+    :class:`~satbake.ktx2.Ktx2Stream` filling in the engine file while the next level computes).
 
     Returns (manifest file entries, timings in seconds, extra manifest information).
     """
@@ -848,8 +866,20 @@ def bake_stage(
             if written is not None:
                 written[name] = {part: data for part, data, _ in parts}
 
+        def cube_ready(index: int, data: np.ndarray) -> None:
+            if on_cube is not None:
+                write_in_background(on_cube, index, data)
+
         return _bake_stage(
-            folder, faces, settings, backend, attributes, source, write, base_size or faces.size
+            folder,
+            faces,
+            settings,
+            backend,
+            attributes,
+            source,
+            write,
+            base_size or faces.size,
+            cube_ready,
         )
 
 
@@ -862,6 +892,7 @@ def _bake_stage(
     source: Any,
     write: Any,
     base_size: int,
+    cube_ready: Any,
 ) -> tuple[list[dict[str, Any]], dict[str, float], dict[str, Any]]:
     from pathlib import Path
 
@@ -931,6 +962,7 @@ def _bake_stage(
                 }
                 parts = _cube_parts(data, {**attributes, **cfields})
                 write(f"{stem}_cube.exr", parts)
+                cube_ready(spec.index, data)
                 entries += _entries("chain", f"{stem}_cube.exr", parts, cfields)
         timings["chain_write"] = time.perf_counter() - t0
     if "irradiance" in outputs:

@@ -107,13 +107,38 @@ def _mip_chain(levels: list[np.ndarray]) -> list[np.ndarray]:
     return chain
 
 
+def open_chain_stream(folder: str | Path, settings: Any, sizes: list[int]) -> Any:
+    """A :class:`~satbake.ktx2.Ktx2Stream` for the chain's KTX2 cube map, which the chain stage
+    fills in level by level (``satbake.chain.bake_stage``'s ``on_cube``), or None where it cannot:
+    no KTX2 or no cube chain wanted, or cube levels (``sizes``, from
+    :func:`satbake.chain.cube_level_sizes`) that are not exactly the mips of level 0 (they are
+    by design, docs/chains.md; otherwise the levels are averaged down here afterwards).  The
+    mips that complete the chain to 1 x 1 and the header are written by :func:`_write_cubes`.
+    """
+    from satbake.ktx2 import Ktx2Stream
+
+    outputs, layouts = set(settings.outputs), set(settings.chain_layouts)
+    if "chain" not in outputs or "cube" not in layouts or "ktx2" not in settings.formats:
+        return None
+    base = sizes[0] if sizes else 0
+    if not base or len(sizes) > base.bit_length():
+        return None
+    if any(size != max(1, base >> k) for k, size in enumerate(sizes)):
+        return None
+    full = [max(1, base >> k) for k in range(base.bit_length())]
+    return Ktx2Stream(Path(folder) / f"chain_{settings.lobe}_cube.ktx2", full, settings.pixel_type)
+
+
 def _write_cubes(
     folder: Path,
     stem: str,
     chain: list[np.ndarray],
     settings: Any,
     fields: dict[str, Any],
+    stream: Any = None,
 ) -> list[dict[str, Any]]:
+    """The chain's KTX2 / DDS files; ``stream``: the KTX2 already partly written (completed with
+    the levels it lacks, from ``chain``, if it is this file; dropped otherwise)."""
     from satbake.engine_formats import write_cubemap
     from satbake.manifest import file_entry
 
@@ -122,7 +147,21 @@ def _write_cubes(
         if fmt not in settings.formats:
             continue
         name = f"{stem}.{fmt}"
-        write_cubemap(folder / name, chain, fmt, settings.pixel_type)
+        sizes = [int(level.shape[1]) for level in chain]
+        if (
+            fmt == "ktx2"
+            and stream is not None
+            and (stream.path.name, stream.sizes)
+            == (
+                name,
+                sizes,
+            )
+        ):
+            for k in stream.missing:
+                stream.write_level(k, chain[k])
+            stream.close()
+        else:
+            write_cubemap(folder / name, chain, fmt, settings.pixel_type)
         size = int(chain[0].shape[1])
         entries.append(
             file_entry(
@@ -154,6 +193,7 @@ def _cube_outputs(
     files: list[dict[str, Any]],
     skipped: list[dict[str, Any]],
     written: Written,
+    stream: Any = None,
 ) -> list[dict[str, Any]]:
     entries: list[dict[str, Any]] = []
     chain = _group(files, "chain")
@@ -221,6 +261,7 @@ def _cube_outputs(
                     "mips": mips,
                     "lod": "mip k < levels holds roughness r_k; lod is piecewise linear in r",
                 },
+                stream,
             )
     irradiance = _group(files, "irradiance")
     if irradiance:
@@ -403,12 +444,16 @@ def write_engine_outputs(
     settings: Any,
     files: list[dict[str, Any]],
     written: Written | None = None,
+    stream: Any = None,
 ) -> tuple[list[dict[str, Any]], dict[str, float], list[dict[str, Any]], dict[str, Any]]:
     """KTX2 / DDS cube maps, the BRDF LUT and previews into the staging ``folder``.
 
     Reads the chain / irradiance EXRs the bake has just written (``files`` are their manifest
     entries), or their arrays from ``written`` (file name -> part -> array) where the bake
-    handed them over.  Returns (manifest entries, timings, skipped, extra manifest information).
+    handed them over.  ``stream``: the chain's KTX2 as the chain stage began it
+    (:func:`open_chain_stream`), finished here (or dropped if the chain's cube map is not
+    written after all).  Returns (manifest entries, timings, skipped, extra manifest
+    information).
     """
     written = written or {}
     folder = Path(folder)
@@ -417,10 +462,14 @@ def write_engine_outputs(
     timings: dict[str, float] = {}
     skipped: list[dict[str, Any]] = []
     extra: dict[str, Any] = {}
-    if {"ktx2", "dds"} & set(settings.formats):
-        t0 = time.perf_counter()
-        entries += _cube_outputs(folder, settings, files, skipped, written)
-        timings["cubemaps"] = time.perf_counter() - t0
+    try:
+        if {"ktx2", "dds"} & set(settings.formats):
+            t0 = time.perf_counter()
+            entries += _cube_outputs(folder, settings, files, skipped, written, stream)
+            timings["cubemaps"] = time.perf_counter() - t0
+    finally:
+        if stream is not None:
+            stream.abort()  # (a no-op once it was closed)
     if "brdf_lut" in outputs:
         t0 = time.perf_counter()
         lut_entries, cached = _brdf_outputs(folder, settings)

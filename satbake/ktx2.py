@@ -27,6 +27,8 @@ independent readers (``docs/engine-formats.md``).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,7 +45,7 @@ from satbake.engine_formats import (
     rgba_texels,
     write_bytes_atomic,
 )
-from satbake.errors import SettingsError
+from satbake.errors import OutputError, SettingsError
 
 IDENTIFIER = b"\xabKTX 20\xbb\r\n\x1a\n"
 VK_FORMAT_R16G16B16A16_SFLOAT = 97
@@ -125,33 +127,50 @@ def _ktx2_chunks(
     if supercompression not in (None, "zstd"):
         raise SettingsError(f"supercompression {supercompression!r}: choose None or 'zstd'")
     sizes = check_cube_levels(levels)
-    vk_format = _VK_FORMATS[pixel_type]
-    type_size = _TYPE_SIZES[vk_format]
     raw = [rgba_texels(level, pixel_type).data.cast("B") for level in levels]
-    entries = {"KTXorientation": b"rd\0", "KTXwriter": f"satbake {__version__}\0".encode()}
     if supercompression == "zstd":
         compressor = _zstd_compressor(zstd_level)
         payloads = [compressor.compress(data) for data in raw]
+    else:
+        payloads = raw
+    head, offsets, _ = _layout(
+        sizes, pixel_type, [len(x) for x in payloads], supercompression, zstd_level
+    )
+    body: list[bytes | memoryview] = []
+    end = len(head)
+    for k in reversed(range(len(levels))):  # smallest level first in the file
+        body += [b"\0" * (offsets[k] - end), payloads[k]]
+        end = offsets[k] + len(payloads[k])
+    return [head, *body]
+
+
+def _layout(
+    sizes: Sequence[int],
+    pixel_type: str,
+    lengths: Sequence[int],
+    supercompression: str | None = None,
+    zstd_level: int = ZSTD_LEVEL,
+) -> tuple[bytes, list[int], int]:
+    """(header + level index + DFD + key/values, each level's byte offset, the file's length)
+    of a cube map with levels of ``sizes`` whose stored data are ``lengths`` bytes."""
+    vk_format = _VK_FORMATS[pixel_type]
+    type_size = _TYPE_SIZES[vk_format]
+    entries = {"KTXorientation": b"rd\0", "KTXwriter": f"satbake {__version__}\0".encode()}
+    if supercompression == "zstd":
         entries["KTXwriterScParams"] = f"--zcmp {zstd_level}\0".encode()
         scheme, alignment = SUPERCOMPRESSION_ZSTD, 1
     else:
-        payloads = raw
         scheme, alignment = SUPERCOMPRESSION_NONE, lcm(4 * type_size, 4)
-
     dfd = data_format_descriptor(type_size)
     kvd = _key_value_data(entries)
-    dfd_offset = _HEADER.size + _LEVEL.size * len(levels)
+    dfd_offset = _HEADER.size + _LEVEL.size * len(sizes)
     kvd_offset = dfd_offset + len(dfd)
-    offset = kvd_offset + len(kvd)
-    body: list[bytes | memoryview] = []
-    index = [(0, 0, 0)] * len(levels)
-    end = offset
-    for k in reversed(range(len(levels))):  # smallest level first in the file
-        pad = -end % alignment
-        body.append(b"\0" * pad)
-        index[k] = (end + pad, len(payloads[k]), len(raw[k]))
-        body.append(payloads[k])
-        end += pad + len(payloads[k])
+    index = [(0, 0, 0)] * len(sizes)
+    end = kvd_offset + len(kvd)
+    for k in reversed(range(len(sizes))):  # smallest level first in the file
+        offset = end + (-end % alignment)
+        index[k] = (offset, lengths[k], 6 * sizes[k] ** 2 * 4 * type_size)
+        end = offset + lengths[k]
     header = _HEADER.pack(
         IDENTIFIER,
         vk_format,
@@ -161,7 +180,7 @@ def _ktx2_chunks(
         0,  # pixelDepth
         0,  # layerCount
         6,  # faceCount
-        len(levels),
+        len(sizes),
         scheme,
         dfd_offset,
         len(dfd),
@@ -171,7 +190,83 @@ def _ktx2_chunks(
         0,  # sgdByteLength
     )
     level_index = b"".join(_LEVEL.pack(*entry) for entry in index)
-    return [header + level_index + dfd + kvd, *body]
+    return header + level_index + dfd + kvd, [entry[0] for entry in index], end
+
+
+class Ktx2Stream:
+    """An uncompressed KTX2 cube map written a level at a time, in any order and from any one
+    thread at a time: each level goes straight to its final offset (its size fixes the layout),
+    the header last; :meth:`close` renames the hidden temporary file into place, :meth:`abort`
+    removes it.  The bytes are :func:`encode_ktx2`'s for the same levels.
+
+    So a bake writes its cube chain while it computes the next level instead of after the last.
+    """
+
+    def __init__(self, path: str | Path, sizes: Sequence[int], pixel_type: str = "half") -> None:
+        check_pixel_type(pixel_type)
+        check_cube_levels([np.empty((6, s, s, 3), np.float32) for s in sizes])
+        self.path = Path(path)
+        self.sizes = [int(s) for s in sizes]
+        self.pixel_type = pixel_type
+        texel = 4 * _TYPE_SIZES[_VK_FORMATS[pixel_type]]
+        self._head, self._offsets, total = _layout(
+            self.sizes, pixel_type, [6 * s * s * texel for s in self.sizes]
+        )
+        self._missing = set(range(len(self.sizes)))
+        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        try:
+            self._fd: int | None = os.open(self._tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+            os.ftruncate(self._fd, total)  # the alignment padding reads as zeros
+        except OSError as exc:
+            self.abort()
+            raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
+
+    @property
+    def missing(self) -> list[int]:
+        """The levels not written yet."""
+        return sorted(self._missing)
+
+    def write_level(self, k: int, level: np.ndarray) -> None:
+        """Level ``k``: ``[6, S_k, S_k, 3]`` radiance (ValueError for another shape)."""
+        if np.shape(level) != (6, self.sizes[k], self.sizes[k], 3):
+            raise ValueError(f"level {k}: expected [6, {self.sizes[k]}, {self.sizes[k]}, 3]")
+        self._write(rgba_texels(level, self.pixel_type).data.cast("B"), self._offsets[k])
+        self._missing.discard(k)
+
+    def close(self) -> None:
+        """Write the header and rename the file into place (every level must be written)."""
+        if self._missing:
+            self.abort()
+            raise ValueError(f"{self.path}: levels {sorted(self._missing)} were never written")
+        self._write(memoryview(self._head), 0)
+        try:
+            assert self._fd is not None
+            os.close(self._fd)
+            self._fd = None
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self.abort()
+            raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
+
+    def abort(self) -> None:
+        """Drop the file (no-op once closed or aborted)."""
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
+        with contextlib.suppress(OSError):
+            self._tmp.unlink()
+
+    def _write(self, data: memoryview, offset: int) -> None:
+        if self._fd is None:
+            raise ValueError(f"{self.path}: the stream is closed")
+        try:
+            while data:
+                done = os.pwrite(self._fd, data, offset)
+                data, offset = data[done:], offset + done
+        except OSError as exc:
+            self.abort()
+            raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
 
 
 def write_ktx2(

@@ -214,27 +214,37 @@ def _bake(
         timings["write"] = time.perf_counter() - t0
         prefilter = None
         written: dict[str, dict[str, np.ndarray]] = {}  # the chain stage's EXR arrays
-        if {"chain", "irradiance", "sh"} & set(config.outputs):  # satbake.chain (docs/chains.md)
-            from satbake.chain import bake_stage
+        stream = None  # the chain's KTX2, written while the chain is computed
+        try:
+            if {"chain", "irradiance", "sh"} & set(config.outputs):  # satbake.chain (chains.md)
+                from satbake.chain import bake_stage, cube_level_sizes
 
-            t0 = time.perf_counter()
-            with _open_backend(config, table_cache) as backend:
-                if backend_info["name"] == "none":
-                    backend_info = {"name": backend.name, "device": backend.device()}
-                entries, stage_timings, prefilter = bake_stage(
-                    staging,
-                    faces,
-                    config,
-                    backend,
-                    _common_attributes(probe, faces, size),
-                    probe,
-                    base_size=size,
-                    written=written,
-                )
-            files += entries
-            timings.update(stage_timings)
-            timings["prefilter"] = time.perf_counter() - t0
-        engine = _engine_outputs(staging, config, faces, files, timings, written)
+                if "chain" in config.outputs:
+                    from satbake.engine_outputs import open_chain_stream
+
+                    stream = open_chain_stream(staging, config, cube_level_sizes(config, size))
+                t0 = time.perf_counter()
+                with _open_backend(config, table_cache) as backend:
+                    if backend_info["name"] == "none":
+                        backend_info = {"name": backend.name, "device": backend.device()}
+                    entries, stage_timings, prefilter = bake_stage(
+                        staging,
+                        faces,
+                        config,
+                        backend,
+                        _common_attributes(probe, faces, size),
+                        probe,
+                        base_size=size,
+                        written=written,
+                        on_cube=None if stream is None else stream.write_level,
+                    )
+                files += entries
+                timings.update(stage_timings)
+                timings["prefilter"] = time.perf_counter() - t0
+            engine = _engine_outputs(staging, config, faces, files, timings, written, stream)
+        finally:
+            if stream is not None:
+                stream.abort()  # a failed bake's (a no-op once the engine stage closed it)
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
         if faces.size != size:  # cube-only chain: smaller working faces (chain.working_face_size)
@@ -267,12 +277,15 @@ def _engine_outputs(
     files: list[dict[str, Any]],
     timings: dict,
     written: dict[str, dict[str, np.ndarray]],
+    stream: Any = None,
 ) -> dict[str, Any]:
     """KTX2 / DDS cubes, BRDF LUT, previews (satbake.runtime) and the runtime shader
     (satbake.shader) from what the bake wrote; appends their entries to ``files``."""
     from satbake.engine_outputs import write_engine_outputs
 
-    entries, stage_timings, skipped, extra = write_engine_outputs(folder, config, files, written)
+    entries, stage_timings, skipped, extra = write_engine_outputs(
+        folder, config, files, written, stream
+    )
     files += entries
     timings.update(stage_timings)
     if "shader" in config.outputs:

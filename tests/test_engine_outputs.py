@@ -287,3 +287,44 @@ def test_face_order_of_the_cubemap_matches_gl_addressing():
     assert list(parts) == ["px", "nx", "py", "ny", "pz", "nz"]
     faces = {e["face"] for e in manifest["files"] if e["path"] == "irradiance_cube.exr"}
     assert faces == set(CUBE_FACE_NAMES)
+
+
+def test_the_chain_ktx2_is_streamed_while_the_chain_computes(tmp_path, monkeypatch):
+    """A cube chain whose levels are the mips of level 0 (by design) goes into its KTX2 level by
+    level on the bake's writer thread, the completing mips and the header after the chain: the
+    file is byte-identical to writing it afterwards from the EXR levels, and no temporary file
+    is left; a failing bake leaves no output at all."""
+    import threading
+
+    from satbake import ktx2
+    from tests.conftest import EXAMPLE_PROBE
+
+    calls: list[tuple[int, str]] = []
+    original = ktx2.Ktx2Stream.write_level
+
+    def spy(self, k, level):
+        calls.append((k, threading.current_thread().name))
+        return original(self, k, level)
+
+    monkeypatch.setattr(ktx2.Ktx2Stream, "write_level", spy)
+    settings = dict(
+        face_size=256, outputs=("chain",), chain_layouts=("cube",), formats=("ktx2",), levels=4
+    )
+    satbake.bake(EXAMPLE_PROBE, tmp_path / "streamed", **settings, pixel_type="float")
+    levels = read_manifest(tmp_path / "streamed")["settings"]["levels"]
+    assert [k for k, who in calls if who.startswith("satbake-write")] == list(range(levels))
+    assert {k for k, who in calls if not who.startswith("satbake-write")} == {4, 5, 6, 7}
+    monkeypatch.setattr(engine_outputs, "open_chain_stream", lambda *args: None)
+    satbake.bake(EXAMPLE_PROBE, tmp_path / "after", **settings, pixel_type="float")
+    name = "chain_ggx_cube.ktx2"
+    assert (tmp_path / "streamed" / name).read_bytes() == (tmp_path / "after" / name).read_bytes()
+    assert not [p for p in (tmp_path / "streamed").iterdir() if p.name.startswith(".")]
+    monkeypatch.undo()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(engine_outputs, "_write_cubes", broken)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        satbake.bake(EXAMPLE_PROBE, tmp_path / "failed", **settings)
+    assert not (tmp_path / "failed").exists() and not list(tmp_path.glob(".failed*"))

@@ -363,3 +363,36 @@ def test_writes_are_atomic(tmp_path, rng):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cube.ktx2"]
     with pytest.raises(OutputError, match="missing"):
         ktx2.write_ktx2(tmp_path / "missing" / "cube.ktx2", cube_chain(rng, levels=1))
+
+
+@pytest.mark.parametrize("pixel_type", ["half", "float"])
+def test_a_streamed_cube_map_is_byte_identical_in_any_level_order(tmp_path, pixel_type):
+    """Ktx2Stream writes each level at its final offset as it comes, the header last: the file
+    is encode_ktx2's, byte for byte, whatever the order; nothing is visible before close."""
+    rng = np.random.default_rng(3)
+    levels = [rng.normal(0, 100, (6, s, s, 3)).astype(np.float32) for s in (16, 8, 4, 2, 1)]
+    path = tmp_path / "c.ktx2"
+    stream = ktx2.Ktx2Stream(path, [16, 8, 4, 2, 1], pixel_type)
+    for k in (2, 0, 4, 1, 3):
+        stream.write_level(k, levels[k])
+        assert not path.exists()
+    stream.close()
+    assert path.read_bytes() == ktx2.encode_ktx2(levels, pixel_type)
+    assert [p.name for p in tmp_path.iterdir()] == ["c.ktx2"]
+
+
+def test_a_stream_missing_a_level_or_aborted_leaves_nothing(tmp_path):
+    path = tmp_path / "c.ktx2"
+    stream = ktx2.Ktx2Stream(path, [4, 2, 1], "float")
+    stream.write_level(0, np.zeros((6, 4, 4, 3), np.float32))
+    with pytest.raises(ValueError, match=r"level 1: expected \[6, 2, 2, 3\]"):
+        stream.write_level(1, np.zeros((6, 4, 4, 3), np.float32))
+    with pytest.raises(ValueError, match=r"levels \[1, 2\] were never written"):
+        stream.close()
+    assert not list(tmp_path.iterdir())
+    other = ktx2.Ktx2Stream(path, [4, 2, 1], "float")
+    other.write_level(0, np.zeros((6, 4, 4, 3), np.float32))
+    other.abort()
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(ValueError, match="level 1 is 3 texels"):
+        ktx2.Ktx2Stream(path, [4, 3], "float")
