@@ -168,3 +168,22 @@ def test_sh_json_is_consistent():
 
 def test_settings_list_the_same_methods():
     assert tuple(SETTINGS_DIFFUSE_METHODS) == DIFFUSE_METHODS
+
+
+def test_vectorised_ggx_light_sums_equal_the_sequential_ones():
+    """The GGX light loop runs reassociated in SIMD lanes (diffuse._ggx_light_sums): every term
+    is >= 0, so it may differ from the sequential sums by at most K eps relative (K lights)."""
+    from satbake.diffuse import _ggx_light_sums, _light_sums
+    from satbake.groundtruth import KIND_GGX
+
+    rng = np.random.default_rng(8)
+    queries = rng.normal(size=(2000, 3))
+    queries /= np.linalg.norm(queries, axis=1)[:, None]
+    dirs = rng.normal(size=(41, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    energy = rng.lognormal(0.0, 3.0, (41, 3))
+    for alpha in (0.04, 0.3, 1.0):
+        fast = _ggx_light_sums(queries, dirs, energy, alpha)
+        slow = _light_sums(queries, dirs, energy, KIND_GGX, alpha)
+        assert np.all(np.abs(fast - slow) <= 41 * np.finfo(float).eps * np.abs(slow))
+        assert np.all(fast[np.all(queries @ dirs.T <= 0.0, axis=1)] == 0.0)
