@@ -16,10 +16,11 @@ error per direction ``|est - ref|_1 / |ref|_1`` over RGB.
 * **satbake** (``satbake bake --outputs chain --chain-layouts cube --no-diffuse``, KTX2 float;
   its EXR levels, which the peer has no counterpart for, uncompressed: ``--exr-compression
   none``) timed two ways: one cold process per probe, and batch mode (one ``satbake bake`` over
-  8 probes, the shared probes repeated; wall time / 8); each the median of 3 runs (all in the
+  8 probes, the shared probes repeated; wall time / 8); each the median of 5 runs (all in the
   JSON).  One untimed warm-up run first fills numba's on-disk cache (as any second run on a
   machine finds it), and the sources are byte-compiled first (as an installed package is); the
-  peer gets one untimed warm-up too.
+  peer gets one untimed warm-up too.  Every timed run of either tool starts after ``os.sync``
+  (untimed), so earlier runs' outputs are not written back to disk during it.
 
 Writes ``time_vs_error.{md,json}`` and ``time_vs_error_<probe>.png`` to ``--out`` (default
 ``bench/results``) and prints the table.  ``--quick``: satbake only (cpu backend), one probe,
@@ -93,7 +94,7 @@ class Grid:
     directions: int
     batch: int
     run_peers: bool
-    repeats: int = 3  # satbake runs per timing (median); the peer runs once (40 s each)
+    repeats: int = 5  # satbake runs per timing (median: this VM spreads 10-30 %); the peer runs once
     extra: dict[str, Any] = field(default_factory=dict)
 
 
