@@ -209,8 +209,11 @@ def _bilinear_add(kind, table, f, x, y, acc, weight):
     fx = x - x0f
     fy = y - y0f
     x0 = int(x0f)
-    if kind == EQUIRECT:  # azimuth wraps
-        x0 = x0 % width
+    if kind == EQUIRECT:  # azimuth wraps; u in [0, 1] puts x0 in [-1, W - 1]: no division
+        if x0 < 0:
+            x0 += width
+        if x0 < 0 or x0 >= width:  # (not reached from _source_uv's u; kept for any input)
+            x0 = x0 % width
         x1 = x0 + 1
         if x1 == width:
             x1 = 0
