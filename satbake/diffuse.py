@@ -226,14 +226,25 @@ def extend(interior: np.ndarray, padding: int) -> np.ndarray:
     out[:, padding : padding + n, padding : padding + n] = interior
     if padding == 0:
         return out
+    outside, dirs = _pad_directions(n, padding)
+    for face in (pb.FRONT, pb.BACK):
+        out[face][outside] = lookup(interior, 0, dirs[face])
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _pad_directions(n: int, padding: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mask of the pad texels ``[M, M]``, their directions per face ``[2, K, 3]``): the same for
+    every probe of a size, so computed once (read-only)."""
+    m = n + 2 * padding
     c = pb.coordinates(n, padding)
     t, s = np.meshgrid(c, c, indexing="ij")
     outside = np.ones((m, m), dtype=bool)
     outside[padding : padding + n, padding : padding + n] = False
-    for face in (pb.FRONT, pb.BACK):
-        dirs = pb.face_to_dir(face, s[outside], t[outside])
-        out[face][outside] = lookup(interior, 0, dirs)
-    return out
+    dirs = np.stack([pb.face_to_dir(face, s[outside], t[outside]) for face in (pb.FRONT, pb.BACK)])
+    for a in (outside, dirs):
+        a.flags.writeable = False
+    return outside, dirs
 
 
 def bilinear(image: np.ndarray, s: np.ndarray, t: np.ndarray, padding: int = 0) -> np.ndarray:
@@ -281,6 +292,8 @@ def lookup(faces: np.ndarray, padding: int, dirs: np.ndarray) -> np.ndarray:
     """
     d = np.asarray(dirs, dtype=np.float64)
     flat = np.ascontiguousarray(d.reshape(-1, 3))
+    if not flat.flags.writeable:  # (cached directions): one compiled specialisation, not two
+        flat = flat.copy()
     out = np.empty((flat.shape[0], faces.shape[-1]))
     _lookup_kernel(np.ascontiguousarray(faces, dtype=np.float64), int(padding), flat, out)
     return out.reshape((*d.shape[:-1], faces.shape[-1]))
