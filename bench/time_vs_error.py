@@ -94,7 +94,7 @@ class Grid:
     directions: int
     batch: int
     run_peers: bool
-    repeats: int = 5  # satbake runs per timing (median: this VM spreads 10-30 %); the peer runs once
+    repeats: int = 5  # satbake runs per timing (median; this VM spreads 10-30 %); peer: once
     extra: dict[str, Any] = field(default_factory=dict)
 
 

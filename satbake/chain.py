@@ -202,13 +202,7 @@ def working_face_size(settings: Any, base_size: int) -> int:
         return base_size
     if "dual-paraboloid" in settings.chain_layouts:
         return base_size
-    specs = plan_levels(
-        settings.lobe,
-        roughness_levels(settings.levels, settings.roughness),
-        base_size,
-        chain_method=settings.chain_method,
-        quality=settings.quality,
-    )
+    specs = planned_levels(settings, base_size)
     finest = max((spec.size for spec in specs if spec.method != "face"), default=0)
     size = max(WORKING_OVERSAMPLE * finest, LIGHT_BIN_MIN)
     if size >= base_size or base_size % size:
@@ -221,14 +215,20 @@ def cube_level_sizes(settings: Any, base_size: int) -> list[int]:
     face size ``base_size`` (:func:`cube_level_size`; level 0's is ``cube.cube_size(N)``)."""
     from satbake import cube
 
-    specs = plan_levels(
+    base = cube.cube_size(base_size)
+    return [cube_level_size(spec, base) for spec in planned_levels(settings, base_size)]
+
+
+def planned_levels(settings: Any, base_size: int) -> list[LevelSpec]:
+    """:func:`plan_levels` of ``settings`` (levels or roughness list, lobe, method, quality) for a
+    bake of face size ``base_size``."""
+    return plan_levels(
         settings.lobe,
         roughness_levels(settings.levels, settings.roughness),
         base_size,
-        chain_method=settings.chain_method,
-        quality=settings.quality,
+        chain_method=getattr(settings, "chain_method", "auto"),
+        quality=getattr(settings, "quality", "default"),
     )
-    return [cube_level_size(spec, cube.cube_size(base_size)) for spec in specs]
 
 
 def _max_lights(size: int, base_size: int) -> int:
@@ -938,14 +938,7 @@ def _bake_stage(
     }
     if "chain" in outputs:
         t0 = time.perf_counter()
-        rough = roughness_levels(settings.levels, settings.roughness)
-        specs = plan_levels(
-            settings.lobe,
-            rough,
-            base_size,
-            chain_method=getattr(settings, "chain_method", "auto"),
-            quality=getattr(settings, "quality", "default"),
-        )
+        specs = planned_levels(settings, base_size)
         levels = build_chain(
             env, specs, backend, settings.encoding, faces_needed="dual-paraboloid" in layouts
         )

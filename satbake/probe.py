@@ -38,19 +38,10 @@ import PyOpenColorIO as OCIO
 
 from satbake import projections as proj
 from satbake.errors import ProbeError, SettingsError
+from satbake.settings import PROJECTIONS  # (defined there, light, for the command line)
 
 __all__ = ["PROJECTIONS", "Probe", "ProbeReport", "inspect_probe", "load_probe"]
 
-PROJECTIONS = (
-    "equirect",
-    "cross-h",
-    "cross-v",
-    "strip-h",
-    "strip-v",
-    "faces",
-    "angular",
-    "mirrorball",
-)
 CUBE_PROJECTIONS = ("cross-h", "cross-v", "strip-h", "strip-v", "faces")
 DISC_PROJECTIONS = ("angular", "mirrorball")
 
