@@ -204,7 +204,7 @@ class Ktx2Stream:
 
     def __init__(self, path: str | Path, sizes: Sequence[int], pixel_type: str = "half") -> None:
         check_pixel_type(pixel_type)
-        check_cube_levels([np.empty((6, s, s, 3), np.float32) for s in sizes])
+        check_cube_levels([np.broadcast_to(np.float32(0), (6, s, s, 3)) for s in sizes])
         self.path = Path(path)
         self.sizes = [int(s) for s in sizes]
         self.pixel_type = pixel_type
