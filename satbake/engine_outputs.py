@@ -151,11 +151,7 @@ def _write_cubes(
         if (
             fmt == "ktx2"
             and stream is not None
-            and (stream.path.name, stream.sizes)
-            == (
-                name,
-                sizes,
-            )
+            and (stream.path.name, stream.sizes) == (name, sizes)
         ):
             for k in stream.missing:
                 stream.write_level(k, chain[k])
@@ -451,8 +447,8 @@ def write_engine_outputs(
     Reads the chain / irradiance EXRs the bake has just written (``files`` are their manifest
     entries), or their arrays from ``written`` (file name -> part -> array) where the bake
     handed them over.  ``stream``: the chain's KTX2 as the chain stage began it
-    (:func:`open_chain_stream`), finished here (or dropped if the chain's cube map is not
-    written after all).  Returns (manifest entries, timings, skipped, extra manifest
+    (:func:`open_chain_stream`), finished here if its file is written (its opener aborts it
+    otherwise).  Returns (manifest entries, timings, skipped, extra manifest
     information).
     """
     written = written or {}
@@ -462,14 +458,10 @@ def write_engine_outputs(
     timings: dict[str, float] = {}
     skipped: list[dict[str, Any]] = []
     extra: dict[str, Any] = {}
-    try:
-        if {"ktx2", "dds"} & set(settings.formats):
-            t0 = time.perf_counter()
-            entries += _cube_outputs(folder, settings, files, skipped, written, stream)
-            timings["cubemaps"] = time.perf_counter() - t0
-    finally:
-        if stream is not None:
-            stream.abort()  # (a no-op once it was closed)
+    if {"ktx2", "dds"} & set(settings.formats):
+        t0 = time.perf_counter()
+        entries += _cube_outputs(folder, settings, files, skipped, written, stream)
+        timings["cubemaps"] = time.perf_counter() - t0
     if "brdf_lut" in outputs:
         t0 = time.perf_counter()
         lut_entries, cached = _brdf_outputs(folder, settings)

@@ -244,7 +244,7 @@ def _bake(
             engine = _engine_outputs(staging, config, faces, files, timings, written, stream)
         finally:
             if stream is not None:
-                stream.abort()  # a failed bake's (a no-op once the engine stage closed it)
+                stream.abort()  # failed or unused (a no-op once the engine stage closed it)
         timings["total"] = time.perf_counter() - start
         manifest = _manifest(probe, config, faces, max_width, backend_info, files, timings)
         if faces.size != size:  # cube-only chain: smaller working faces (chain.working_face_size)
