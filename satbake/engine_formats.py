@@ -22,15 +22,14 @@ partial file.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake.errors import OutputError, SettingsError
 
 FORMATS = ("ktx2", "dds")
@@ -80,7 +79,7 @@ def rgba_texels(level: np.ndarray, pixel_type: str) -> np.ndarray:
     data = np.ascontiguousarray(level, dtype=np.float32)
     if pixel_type == "float":  # one fused pass (numpy's takes four: 13 ms for a 512 cube level)
         rgba = np.empty((*data.shape[:3], 4), dtype=_DTYPES["float"])
-        finite = _rgba32_kernel(data.reshape(-1, 3), rgba.reshape(-1, 4))
+        finite = native.load("texels").rgba32(data.reshape(-1, 3), rgba.reshape(-1, 4))
     else:
         # A float64 sum of float32 values cannot overflow, so it is finite iff every value is.
         finite = bool(np.isfinite(np.add.reduce(data, axis=None, dtype=np.float64)))
@@ -90,20 +89,6 @@ def rgba_texels(level: np.ndarray, pixel_type: str) -> np.ndarray:
     if not finite:
         raise ValueError("cube map texels must be finite (found NaN or infinity)")
     return rgba
-
-
-@numba.njit(cache=True)
-def _rgba32_kernel(rgb: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """``out[i] = (rgb[i], 1)``; False when some value is NaN or infinite."""
-    finite = True
-    for i in range(rgb.shape[0]):
-        for c in range(3):
-            value = rgb[i, c]
-            if not math.isfinite(value):
-                finite = False
-            out[i, c] = value
-        out[i, 3] = 1.0
-    return finite
 
 
 def check_pixel_type(pixel_type: str) -> None:

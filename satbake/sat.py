@@ -33,8 +33,9 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
+
+from satbake import native
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -189,43 +190,24 @@ def plan_encoding(
     return plan
 
 
-@numba.njit(cache=True)
-def _extents_kernel(data: np.ndarray, mean: np.ndarray) -> np.ndarray:  # pragma: no cover
-    channels = data.shape[1]
-    out = np.zeros((4, channels))
-    out[0, :] = np.inf
-    for k in range(data.shape[0]):
-        for c in range(channels):
-            x = float(data[k, c])
-            deviation = abs(x - mean[c])
-            out[0, c] = min(out[0, c], x)
-            out[1, c] = max(out[1, c], abs(x))
-            out[2, c] = max(out[2, c], deviation)
-            out[3, c] += deviation
-    return out
-
-
 def _extents(data: np.ndarray, mean: np.ndarray) -> np.ndarray:
     """``[4, C]`` per channel of ``data [K, C]`` (float32 or float64, read as float64): the
     lowest value, ``max |x|``, ``max |x - mean|`` and ``sum |x - mean|``, in one compiled pass
     (numpy needed eight, most of a table's planning time).  Empty data: zeros."""
     if not data.shape[0]:
         return np.zeros((4, data.shape[1]))
-    return _extents_kernel(np.ascontiguousarray(data), np.ascontiguousarray(mean))
+    out = np.empty((4, data.shape[1]))
+    native.load("sat_plan").extents(
+        np.ascontiguousarray(data), np.ascontiguousarray(mean, dtype=np.float64), out
+    )
+    return out
 
 
-@numba.njit(cache=True)
-def _quantised_extent(
-    data: np.ndarray, c: int, step: float, m_q: float
-) -> tuple[float, float]:  # pragma: no cover - compiled
-    """``max`` and ``sum`` of ``|rint(x / step) - m_q|`` over channel ``c`` of ``data``."""
-    q_max = 0.0
-    q_sum = 0.0
-    for k in range(data.shape[0]):
-        q = abs(np.rint(float(data[k, c]) / step) - m_q)
-        q_max = max(q_max, q)
-        q_sum += q
-    return q_max, q_sum
+def _quantised_extent(data: np.ndarray, c: int, step: float, m_q: float) -> tuple[float, float]:
+    """``max`` and ``sum`` of ``|rint(x / step) - m_q|`` over channel ``c`` of ``data`` (one
+    compiled pass)."""
+    data = np.ascontiguousarray(data)
+    return native.load("sat_plan").quantised_extent(data, int(c), float(step), float(m_q))
 
 
 PRECISION_WIDTH = 5
