@@ -12,7 +12,7 @@ for stage in "$@"; do
   dir=build/stage-$stage
   if [ ! -f "$dir/build.ninja" ]; then
     cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE=Release -DSATBAKE_ONLY="$stage" \
-      -DPython_EXECUTABLE="$(realpath "$py")" >/dev/null
+      -DPython_EXECUTABLE="$PWD/$py" >/dev/null
   fi
   cmake --build "$dir"
   so=$(ls "$dir"/"$stage".*.so)
