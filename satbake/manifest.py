@@ -3,7 +3,8 @@
 Schema (``docs/outputs.md``; field names are stable once released)::
 
     satbake_version, manifest_version, convention ("satbake-dp-y/1": docs/conventions.md),
-    input {path, sha256, format, projection, source_colorspace, report},
+    input {path, sha256, format, projection, source_colorspace,
+           colour {source, chromaticities, matrix}, report},
     working_space, ocio_config, face_size (N), padding (P), texels (M = N + 2P), supersample,
     backend {name, device}, settings {...},
     files: [{role, path, part?, face?, ...}],   # paths relative to the manifest

@@ -387,6 +387,15 @@ def _manifest(
             "format": probe.file_format,
             "projection": probe.projection,
             "source_colorspace": probe.source_colorspace,
+            "colour": {
+                "source": probe.colour_source,
+                "chromaticities": (
+                    None if probe.chromaticities is None else list(probe.chromaticities)
+                ),
+                "matrix": (
+                    None if probe.colour_matrix is None else [list(r) for r in probe.colour_matrix]
+                ),
+            },
             "report": _report_dict(probe),
         },
         "working_space": probe.working_space,

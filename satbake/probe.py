@@ -7,8 +7,10 @@ Stages of :func:`load_probe`, each one a small function below:
    ``max_bytes``, and refuse 8/16-bit integer (LDR) files unless ``allow_ldr``;
 2. resolve the projection (given, from the EXR ``envmap`` attribute, or from the aspect ratio);
 3. NaN/Inf: an error naming the count and the first pixel, or replaced by 0 with ``sanitize``;
-4. colour: OpenColorIO CPU processor from the source colour space (option, file metadata, or the
-   documented default) to the working space;
+4. colour: OpenColorIO CPU processor from the source colour space to the working space: a named
+   space (option or file metadata) converted by the config, or the file's chromaticities (EXR
+   attribute, Radiance ``PRIMARIES=``, the OpenEXR default Rec.709/D65) as an exact float64
+   matrix with Bradford adaptation (:mod:`satbake.colour`) in an OCIO ``MatrixTransform``;
 5. negative values (counted in the working space) clamped to 0 unless ``keep_negative``;
 6. cube layouts cut into GL faces ``[6, S, S, 3]`` (:mod:`satbake.projections`).
 
@@ -27,7 +29,7 @@ import logging
 import math
 import os
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -36,6 +38,7 @@ import numpy as np
 import OpenImageIO as oiio
 import PyOpenColorIO as OCIO
 
+from satbake import colour
 from satbake import projections as proj
 from satbake.errors import ProbeError, SettingsError
 from satbake.settings import PROJECTIONS  # (defined there, light, for the command line)
@@ -60,12 +63,26 @@ _AUTO_ASPECTS = (
     ("strip-h", 6.0),
     ("strip-v", 1.0 / 6.0),
 )
-# EXR chromaticities (rx ry gx gy bx by wx wy) of the primaries satbake recognises.
-_CHROMATICITIES = {
-    LINEAR_REC709: (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290),
-    "ACES2065-1": (0.7347, 0.2653, 0.0, 1.0, 0.0001, -0.077, 0.32168, 0.33767),
-    "ACEScg": (0.713, 0.293, 0.165, 0.830, 0.128, 0.044, 0.32168, 0.33767),
-}
+# Linear colour spaces whose chromaticities (rx ry gx gy bx by wx wy) satbake knows, with the
+# names and aliases a config may give them (ocio://default's name first).  A file's chromaticities
+# within _NAMED_TOLERANCE of one of them are reported by its name; a working space among them is
+# the target of the chromaticities matrix (otherwise the first of them the config has is, and the
+# config converts on from there).
+_NAMED_CHROMATICITIES: tuple[tuple[tuple[str, ...], colour.Chromaticities], ...] = (
+    ((LINEAR_REC709, "lin_rec709", "lin_srgb", "Utility - Linear - sRGB"), colour.REC709),
+    (("ACES2065-1", "lin_ap0", "aces"), colour.ACES_AP0),
+    (("ACEScg", "lin_ap1"), colour.ACES_AP1),
+    (("Linear P3-D65", "lin_p3d65", "Utility - Linear - P3-D65"), colour.P3_D65),
+    (("Linear Rec.2020", "lin_rec2020", "Utility - Linear - Rec.2020"), colour.REC2020),
+    (("Linear AdobeRGB", "lin_adobergb"), colour.ADOBE_RGB),
+)
+_NAMED_TOLERANCE = 1e-3  # xy units
+# A chromaticities matrix this close to the identity (largest entry difference) is not applied:
+# float32 storage of a set equal to the working space's leaves ~1e-7, below the 1e-6 relative
+# accuracy the conversion promises, and skipping it keeps such files' pixels bit for bit.
+_IDENTITY_TOLERANCE = 1e-6
+_SAME_SET = 1e-7  # xy: two files' sets agree when they differ by float32 rounding only
+_RADIANCE_HEADER_MAX = 1 << 16  # bytes of a .hdr file searched for the header's PRIMARIES= line
 # OIIO's legacy colour-space names that OCIO configs do not define.  OIIO's pnm reader labels
 # every PFM "Rec709" (the primaries; PFM data is linear by definition).
 _LEGACY_FLOAT = {"linear": LINEAR_REC709, "scene_linear": LINEAR_REC709, "rec709": LINEAR_REC709}
@@ -103,6 +120,13 @@ class Probe:
     ``pixels`` is float32, C-contiguous, linear RGB in ``working_space``: ``[H, W, 3]`` for
     equirect / angular / mirrorball, ``[6, S, S, 3]`` for every cube layout, faces in GL order
     +X, -X, +Y, -Y, +Z, -Z, each in GL cube-map addressing with row 0 at t = 0.
+
+    Colour: ``source_colorspace`` names the source (an OCIO colour space, or
+    ``"chromaticities (rx ry gx gy bx by wx wy)"`` for a set matching no named space);
+    ``colour_source`` says where it came from (``input_colorspace``, ``oiio:ColorSpace``,
+    ``chromaticities``, ``PRIMARIES``, ``exr-default`` or ``assumed``); ``chromaticities`` are the
+    eight values used, if any; ``colour_matrix`` is the 3 x 3 matrix (rows; float64) the
+    conversion applied to file RGB, the identity when none was, None when it is not a matrix.
     """
 
     path: Path
@@ -116,6 +140,9 @@ class Probe:
     report: ProbeReport
     rotate_deg: float
     flip_x: bool
+    colour_source: str = "unknown"
+    chromaticities: tuple[float, ...] | None = None
+    colour_matrix: tuple[tuple[float, float, float], ...] | None = None
 
     def lookup(self, dirs: np.ndarray) -> np.ndarray:
         """Radiance ``[..., 3]`` float64 for unit world directions ``[..., 3]`` (+Y up).
@@ -268,14 +295,18 @@ def load_probe(
         _check_budget(headers, max_bytes)
         kind = _probe_projection(projection, headers)
         ldr = any([_check_ldr(h, allow_ldr) for h in headers])
-        source, assumed = (
-            (requested, False) if requested else _file_colorspace(config, headers, ldr)
+        source = (
+            _Colour("input_colorspace", requested, None)
+            if requested
+            else _file_colour(config, headers, ldr)
         )
+        processor, matrix = _conversion(ocio_config, source, working)
         stack = _read_stack(headers)
 
     nonfinite_count, nonfinite_first = _check_finite(stack, paths, sanitize)
-    if source != working:
-        _convert(stack, ocio_config, source, working)
+    if processor is not None:
+        for image in stack:
+            processor.applyRGB(image)
     negative_count = int(np.count_nonzero(stack < 0.0))
     if negative_count and not keep_negative:
         np.maximum(stack, 0.0, out=stack)
@@ -287,20 +318,25 @@ def load_probe(
         sanitized=nonfinite_count > 0,
         **_value_stats(stack, config.getDefaultLumaCoefs()),
     )
-    if assumed:  # said once the probe is known to be good, so errors stay one line
-        _log.warning("%s: no colour space in the file's metadata; assuming %r", paths[0], source)
+    if source.source == "assumed":  # said once the probe is known to be good: errors stay one line
+        _log.warning(
+            "%s: no colour space in the file's metadata; assuming %r", paths[0], source.name
+        )
     return Probe(
         path=pattern or paths[0],
         projection="strip-v" if kind == "exr-cube" else kind,
         pixels=_arrange(kind, stack),
         file_format=headers[0].format_name,
-        source_colorspace=source,
+        source_colorspace=source.label,
         working_space=working,
         ocio_config=ocio_config,
         sha256=_sha256(paths),
         report=report,
         rotate_deg=float(rotate),
         flip_x=bool(flip_x),
+        colour_source=source.source,
+        chromaticities=source.chromaticities,
+        colour_matrix=None if matrix is None else _rows(matrix),
     )
 
 
@@ -571,15 +607,24 @@ def _header_info(header: _Header) -> dict[str, Any]:
         "compression": spec.getattribute("compression"),
         "subimage": header.subimage,
         "subimages": [{"name": n, "channels": list(c)} for n, c in header.subimages],
-        "declared_colorspace": _declared_or_problem(header),
+        **_declared_or_problem(header),
     }
 
 
-def _declared_or_problem(header: _Header) -> str | None:
+def _declared_or_problem(header: _Header) -> dict[str, Any]:
+    """``declared_colorspace`` (a name, a chromaticities label, the problem, or None: nothing
+    declared) and ``colour_source`` (as in :class:`Probe`; None: nothing declared)."""
     try:
-        return _declared_colorspace(header)
+        declared = _declared(header, header.spec.format.basetype in _INTEGER_TYPES)
     except ProbeError as error:
-        return error.message
+        return {"declared_colorspace": error.message, "colour_source": None}
+    if declared is None:
+        return {"declared_colorspace": None, "colour_source": None}
+    if declared.chromaticities is not None:
+        named = _named_match(declared.chromaticities, lambda name: name)
+        declared = replace(declared, name=named)
+    label = None if declared.source == "exr-default" else declared.label
+    return {"declared_colorspace": label, "colour_source": declared.source}
 
 
 def _one_line(message: str, limit: int = 300) -> str:
@@ -680,69 +725,235 @@ def _colorspace(config: Any, name: str, what: str) -> str:
     return str(space.getName())
 
 
-def _declared_colorspace(header: _Header) -> str | None:
-    """Colour space the file declares: ``oiio:ColorSpace``, else EXR chromaticities, else None."""
+@dataclass(frozen=True)
+class _Colour:
+    """Where a probe's colour comes from: a named OCIO space or a set of chromaticities.
+
+    ``source``: as :attr:`Probe.colour_source`.  ``name``: the config's colour space (for a set
+    of chromaticities, the named space it matches, if any).  ``chromaticities``: the eight values
+    (rx ry gx gy bx by wx wy) converted by matrix, None for a named space.
+    """
+
+    source: str
+    name: str | None
+    chromaticities: tuple[float, ...] | None
+
+    @property
+    def label(self) -> str:
+        """:attr:`Probe.source_colorspace`: the name, else the chromaticities themselves."""
+        if self.name is not None:
+            return self.name
+        return _chromaticities_text(self.chromaticities or ())
+
+    def same_as(self, other: _Colour) -> bool:
+        """Whether two face files convert alike (sets equal up to float32 rounding)."""
+        if self.chromaticities is None and other.chromaticities is None:
+            return self.name == other.name
+        if self.chromaticities is None or other.chromaticities is None:
+            return False
+        return bool(np.allclose(self.chromaticities, other.chromaticities, rtol=0, atol=_SAME_SET))
+
+
+def _chromaticities_text(chroma: Sequence[float]) -> str:
+    return f"chromaticities ({' '.join(f'{c:.6g}' for c in chroma)})"
+
+
+def _declared(header: _Header, ldr: bool) -> _Colour | None:
+    """What the file itself says about its colour (no config needed), None when nothing.
+
+    In order: a Radiance ``PRIMARIES=`` header line (before OIIO's ``oiio:ColorSpace``, which its
+    .hdr reader sets on every file); ``oiio:ColorSpace``; the EXR ``chromaticities`` attribute;
+    for an EXR file without one, OpenEXR's default (Rec.709 primaries, D65 white).  Integer
+    (LDR) files' chromaticities are not used: their values are not linear.
+    """
+    if header.format_name == "hdr":
+        primaries = _radiance_primaries(header.path)
+        if primaries is not None:
+            return _checked(header.path, "PRIMARIES", primaries)
     declared = header.spec.getattribute("oiio:ColorSpace")
     if declared:
-        return str(declared)
+        return _Colour("oiio:ColorSpace", str(declared), None)
+    if ldr:
+        return None
     chroma = header.spec.getattribute("chromaticities")
-    if chroma is None:
+    if chroma is not None:
+        values = chroma if isinstance(chroma, tuple) else (chroma,)
+        return _checked(header.path, "chromaticities", tuple(float(c) for c in values))
+    if header.format_name == "openexr":
+        return _Colour("exr-default", None, colour.REC709)
+    return None
+
+
+def _checked(path: Path, source: str, chroma: tuple[float, ...]) -> _Colour:
+    """The set as a :class:`_Colour`, or a ProbeError saying why it cannot be used."""
+    problem = colour.check_chromaticities(chroma)
+    if problem:
+        what = "PRIMARIES header" if source == "PRIMARIES" else "chromaticities attribute"
+        raise ProbeError(
+            path,
+            f"{what} ({' '.join(f'{c:.6g}' for c in chroma)}) is unusable: {problem}; "
+            "pass --input-colorspace",
+        )
+    return _Colour(source, None, chroma)
+
+
+def _radiance_primaries(path: Path) -> tuple[float, ...] | None:
+    """The values of the last ``PRIMARIES=`` line of a Radiance header (None: no such line).
+
+    The header is ASCII lines after the ``#?RADIANCE`` magic up to the first empty line; OIIO
+    does not expose this one.
+    """
+    with path.open("rb") as f:
+        head = f.read(_RADIANCE_HEADER_MAX)
+    found = None
+    for line in head.split(b"\n")[1:]:
+        if not line.strip():
+            break
+        if line.startswith(b"PRIMARIES="):
+            found = line[len(b"PRIMARIES=") :].decode("ascii", "replace")
+    if found is None:
         return None
-    for name, known in _CHROMATICITIES.items():
-        if np.allclose(chroma, known, atol=1e-3):
-            return name
-    raise ProbeError(
-        header.path,
-        f"chromaticities {tuple(round(c, 4) for c in chroma)} match no known primaries "
-        "(Rec.709, AP0, AP1): pass --input-colorspace",
-    )
+    try:
+        values = tuple(float(v) for v in found.split())
+    except ValueError:
+        values = ()
+    if len(values) != 8:
+        raise ProbeError(
+            path,
+            f"PRIMARIES header {found.strip()!r} is not 8 numbers (rx ry gx gy bx by wx wy); "
+            "pass --input-colorspace",
+        )
+    return values
 
 
-def _file_colorspace(config: Any, headers: Sequence[_Header], ldr: bool) -> tuple[str, bool]:
-    """(source colour space, assumed?) from the files' metadata; face files must agree."""
-    spaces = [_resolve_declared(config, h, ldr) for h in headers]
-    for h, space in zip(headers, spaces, strict=True):
-        if space != spaces[0]:
+def _named_match(chroma: Sequence[float], resolve: Callable[[str], str | None]) -> str | None:
+    """The name (``resolve``-d, e.g. by the config) of a known space within tolerance, or None."""
+    for names, known in _NAMED_CHROMATICITIES:
+        if np.allclose(chroma, known, rtol=0, atol=_NAMED_TOLERANCE):
+            for name in names:
+                resolved = resolve(name)
+                if resolved is not None:
+                    return resolved
+    return None
+
+
+def _config_name(config: Any, name: str) -> str | None:
+    space = config.getColorSpace(name)
+    return None if space is None else str(space.getName())
+
+
+def _file_colour(config: Any, headers: Sequence[_Header], ldr: bool) -> _Colour:
+    """The source colour of the files (face files must agree); see :func:`_declared`."""
+    found = [_header_colour(config, h, ldr) for h in headers]
+    for h, c in zip(headers, found, strict=True):
+        if not c.same_as(found[0]):
             raise ProbeError(
-                h.path,
-                f"colour space {space or 'undeclared'} differs from "
-                f"{spaces[0] or 'undeclared'} of {headers[0].path}",
+                h.path, f"colour space {c.label} differs from {found[0].label} of {headers[0].path}"
             )
-    if spaces[0] is None:
-        return (SRGB_ENCODED if ldr else LINEAR_REC709), True
-    return spaces[0], False
+    return found[0]
 
 
-def _resolve_declared(config: Any, header: _Header, ldr: bool) -> str | None:
-    """The config's name for the colour space the file declares (None if it declares none)."""
-    declared = _declared_colorspace(header)
+def _header_colour(config: Any, header: _Header, ldr: bool) -> _Colour:
+    declared = _declared(header, ldr)
     if declared is None:
-        return None
-    space = config.getColorSpace(declared)
+        return _Colour("assumed", SRGB_ENCODED if ldr else LINEAR_REC709, None)
+    if declared.chromaticities is not None:
+        named = _named_match(declared.chromaticities, lambda name: _config_name(config, name))
+        return replace(declared, name=named)
+    assert declared.name is not None
+    space = _config_name(config, declared.name)
     if space is not None:
-        return str(space.getName())
-    legacy = (_LEGACY_LDR if ldr else _LEGACY_FLOAT).get(declared.lower())
+        return replace(declared, name=space)
+    legacy = (_LEGACY_LDR if ldr else _LEGACY_FLOAT).get(declared.name.lower())
     if legacy is None:
         raise ProbeError(
             header.path,
-            f"declares colour space {declared!r}, unknown to the OCIO config: "
+            f"declares colour space {declared.name!r}, unknown to the OCIO config: "
             "pass --input-colorspace",
         )
-    return legacy
+    return replace(declared, name=legacy)
+
+
+def _conversion(
+    ocio_config: str, source: _Colour, working: str
+) -> tuple[Any | None, np.ndarray | None]:
+    """(CPU processor, or None for no conversion; the 3 x 3 matrix applied, None if not one)."""
+    if source.chromaticities is not None:
+        return _chromaticities_processor(ocio_config, source.chromaticities, working)
+    assert source.name is not None
+    if source.name == working:
+        return None, np.eye(3)
+    return _processor(ocio_config, source.name, working)
 
 
 @functools.lru_cache(maxsize=16)
-def _processor(ocio_config: str, source: str, target: str) -> Any:
+def _processor(ocio_config: str, source: str, target: str) -> tuple[Any, np.ndarray | None]:
     """CPU processor without lossy optimisations (the default one uses a fast pow: 2e-5 off)."""
     processor = _ocio_config(ocio_config).getProcessor(source, target)
-    return processor.getOptimizedCPUProcessor(OCIO.OPTIMIZATION_LOSSLESS)
+    return processor.getOptimizedCPUProcessor(OCIO.OPTIMIZATION_LOSSLESS), _matrix_of(processor)
 
 
-def _convert(stack: np.ndarray, ocio_config: str, source: str, target: str) -> None:
-    """Convert float32 RGB ``stack`` in place with an OCIO CPU processor."""
-    processor = _processor(ocio_config, source, target)
-    for image in stack:
-        processor.applyRGB(image)
+@functools.lru_cache(maxsize=16)
+def _chromaticities_processor(
+    ocio_config: str, chroma: tuple[float, ...], working: str
+) -> tuple[Any | None, np.ndarray | None]:
+    """The file's chromaticities -> working space: an exact float64 matrix in OCIO.
+
+    The matrix (:func:`satbake.colour.conversion_matrix`, Bradford to the target's white) goes
+    to the working space when satbake knows its chromaticities; otherwise to the first known
+    space the config has, followed by the config's own conversion from there.
+    """
+    config = _ocio_config(ocio_config)
+    target, via = _matrix_target(config, ocio_config, working)
+    matrix = colour.conversion_matrix(chroma, target)
+    if via == working and np.abs(matrix - np.eye(3)).max() <= _IDENTITY_TOLERANCE:
+        return None, np.eye(3)
+    group = OCIO.GroupTransform()
+    m44 = np.eye(4)
+    m44[:3, :3] = matrix
+    group.appendTransform(OCIO.MatrixTransform(matrix=[float(v) for v in m44.ravel()]))
+    if via != working:
+        group.appendTransform(OCIO.ColorSpaceTransform(src=via, dst=working))
+    processor = config.getProcessor(group)
+    return processor.getOptimizedCPUProcessor(OCIO.OPTIMIZATION_LOSSLESS), _matrix_of(processor)
+
+
+def _matrix_target(config: Any, ocio_config: str, working: str) -> tuple[tuple[float, ...], str]:
+    """(chromaticities, colour space) the chromaticities matrix converts to, for ``working``."""
+    present = []
+    for names, known in _NAMED_CHROMATICITIES:
+        space = next(filter(None, (_config_name(config, n) for n in names)), None)
+        if space == working:
+            return known, working
+        if space is not None:
+            present.append((known, space))
+    if not present:
+        raise SettingsError(
+            f"OCIO config {ocio_config!r} has no colour space of known primaries (e.g. "
+            f"{LINEAR_REC709!r}, 'ACES2065-1') to convert a file's chromaticities to "
+            f"{working!r}: pass --input-colorspace"
+        )
+    return present[0]
+
+
+def _matrix_of(processor: Any) -> np.ndarray | None:
+    """The processor's RGB transform as one float64 3 x 3 matrix, None if it is not linear."""
+    optimised = processor.getOptimizedProcessor(OCIO.OPTIMIZATION_LOSSLESS)
+    total = np.eye(4)
+    for transform in optimised.createGroupTransform():
+        if not isinstance(transform, OCIO.MatrixTransform) or any(transform.getOffset()):
+            return None
+        step: np.ndarray = np.array(transform.getMatrix(), dtype=np.float64).reshape(4, 4)
+        if transform.getDirection() == OCIO.TRANSFORM_DIR_INVERSE:
+            step = np.linalg.inv(step)
+        total = step @ total
+    if np.any(total[:3, 3]):  # alpha feeding RGB
+        return None
+    return total[:3, :3]
+
+
+def _rows(matrix: np.ndarray) -> tuple[tuple[float, float, float], ...]:
+    return tuple((float(r[0]), float(r[1]), float(r[2])) for r in matrix)
 
 
 # --- values --------------------------------------------------------------------------------------

@@ -395,9 +395,11 @@ def test_input_colorspace_overrides_and_working_space(tmp_path):
 
 
 def test_assumed_colour_space_is_logged(tmp_path, caplog):
+    """A float TIFF says nothing about colour (an EXR without chromaticities does: Rec.709)."""
     caplog.set_level("WARNING", logger="satbake.probe")
-    load_probe(write_image(tmp_path / "plain.exr", equirect_image(smooth, 16)))
+    probe = load_probe(write_image(tmp_path / "plain.tif", equirect_image(smooth, 16)))
     assert "assuming 'Linear Rec.709 (sRGB)'" in caplog.text
+    assert probe.colour_source == "assumed"
 
 
 @pytest.mark.parametrize(
@@ -415,11 +417,12 @@ def test_unknown_ocio_config(tmp_path):
         load_probe(path, ocio_config="ocio://no-such-config")
 
 
-def test_unknown_chromaticities(tmp_path):
+def test_unnamed_chromaticities_convert_by_matrix(tmp_path):
+    """Any valid set converts (tests/test_colour.py checks the values); the option still wins."""
     odd = (0.5, 0.3, 0.3, 0.5, 0.2, 0.1, 0.31, 0.33)
     path = write_image(tmp_path / "odd.exr", equirect_image(smooth, 16), chromaticities=odd)
-    with pytest.raises(ProbeError, match=r"chromaticities.*--input-colorspace"):
-        load_probe(path)
+    label = "chromaticities (0.5 0.3 0.3 0.5 0.2 0.1 0.31 0.33)"
+    assert load_probe(path).source_colorspace == label
     assert load_probe(path, input_colorspace="ACEScg").source_colorspace == "ACEScg"
 
 
