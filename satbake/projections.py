@@ -249,11 +249,16 @@ _ROWS = tuple((0, f) for f in range(6))
 
 
 def _grid(
-    columns: int, rows: int, positions: Sequence[tuple[int, int]], flips=(_PLAIN,) * 6
+    columns: int,
+    rows: int,
+    positions: Sequence[tuple[int, int]],
+    flips: Sequence[tuple[bool, bool]] = (_PLAIN,) * 6,
 ) -> Layout:
-    return Layout(
-        columns, rows, tuple((c, r, *f) for (c, r), f in zip(positions, flips, strict=True))
+    tiles = tuple(
+        (c, r, flip_rows, flip_cols)
+        for (c, r), (flip_rows, flip_cols) in zip(positions, flips, strict=True)
     )
+    return Layout(columns, rows, tiles)
 
 
 LAYOUTS: dict[str, Layout] = {

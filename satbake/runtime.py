@@ -463,7 +463,7 @@ class SatRuntime:
         mag = sum(wy[dy] * wx[dx] * d[dy, dx][1] for dy in (0, 1) for dx in (0, 1))
         slope_x = sum(wy[dy] * np.abs(d[dy, 1][0] - d[dy, 0][0]) for dy in (0, 1))
         slope_y = sum(wx[dx] * np.abs(d[1, dx][0] - d[0, dx][0]) for dx in (0, 1))
-        return np.asarray(value), np.asarray(mag), delta_x * (slope_x + slope_y)
+        return np.asarray(value), np.asarray(mag), np.asarray(delta_x * (slope_x + slope_y))
 
     def _level(
         self, level: SpecLevel, face: int, s: np.ndarray, t: np.ndarray

@@ -5,7 +5,7 @@
 #   and bake one probe from it (proves the packaged gl/ and cl/ sources ship).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+bash scripts/setup.sh --dev
 py=.venv/bin/python
 
 echo "== ruff"
