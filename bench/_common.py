@@ -56,11 +56,11 @@ def machine_info(gl: Any = None, cl: Any = None) -> dict[str, Any]:
         "load_average": load_average(),
     }
     try:
-        import numba
+        from satbake.native import build_info
 
-        info["numba"] = numba.__version__
+        info["kernels"] = f"compiled for {build_info.ISA or 'default'} by {build_info.COMPILER}"
     except ImportError:
-        info["numba"] = None
+        info["kernels"] = None
     info["gl_renderer"] = gl.device() if gl is not None else None
     info["cl_device"] = cl.device() if cl is not None else None
     return info
@@ -70,7 +70,7 @@ def machine_line(info: dict[str, Any]) -> str:
     """One markdown sentence describing the machine."""
     return (
         f"{info['cpu_model']}, {info['cores']} cores, {info['platform']}, Python "
-        f"{info['python']}, numpy {info['numpy']}, numba {info.get('numba')}; GL: "
+        f"{info['python']}, numpy {info['numpy']}, kernels {info.get('kernels')}; GL: "
         f"{info.get('gl_renderer') or 'not opened'}; CL: {info.get('cl_device') or 'not opened'}"
     )
 

@@ -1,7 +1,7 @@
 // Shared by every compiled stage (native/<stage>.cpp): array types, the thread limit and a
 // static-chunked parallel loop.
 //
-// Conventions (docs/decisions.md 22):
+// Conventions (docs/decisions.md 23):
 // - arrays in, arrays out: Python allocates every output (numpy) and passes it in; kernels only
 //   read their inputs and fill their outputs, C-contiguous, with the dtypes the wrapper checks;
 // - every kernel releases the GIL (nb::call_guard<nb::gil_scoped_release>);
@@ -34,12 +34,9 @@ using i64 = std::int64_t;
 using u64 = std::uint64_t;
 using u32 = std::uint32_t;
 
-// Hot loops: an AVX2 clone beside the portable one, picked by the loader (GNU ifunc).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && defined(__linux__)
-#define SATBAKE_HOT __attribute__((target_clones("avx2", "default")))
-#else
+// The instruction set is one level for the whole build (CMakeLists.txt: x86-64-v3 on x86-64), so
+// every loop, lambdas included, is vectorised for it. SATBAKE_HOT marks the hot kernels.
 #define SATBAKE_HOT
-#endif
 
 // Threads a parallel kernel may use; this module's copy (satbake.native.set_threads sets all).
 inline std::atomic<int>& thread_limit() {

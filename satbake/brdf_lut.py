@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+from satbake import native
 from satbake.previews import write_image
 
 VARIANTS = ("gltf", "multiscatter")
-_CHUNK_ELEMENTS = 1 << 19  # (texel, sample) pairs evaluated at once: bounds temporary memory
 
 
 def hammersley(count: int) -> np.ndarray:
@@ -58,8 +58,9 @@ def _lambda_term(cos_theta: np.ndarray | float, alpha2: float) -> np.ndarray:
     return np.sqrt(alpha2 + (1.0 - alpha2) * cos_theta * cos_theta)
 
 
-def _sample_sums(mu: np.ndarray, roughness: float, points: np.ndarray) -> np.ndarray:
-    """Sums over ``points`` of the (A, B) estimators at each view cosine ``mu``: ``[n, 2]``.
+def reference_sample_sums(mu: np.ndarray, roughness: float, points: np.ndarray) -> np.ndarray:
+    """Sums over ``points`` of the (A, B) estimators at each view cosine ``mu``: ``[n, 2]``, in
+    numpy: the definition the compiled estimator of :func:`brdf_lut` is tested against.
 
     Visible-normal sampling (Heitz 2018, JCGT 7(4)) in the frame n = +z, v = (sqrt(1-mu^2), 0, mu).
     """
@@ -113,13 +114,8 @@ def brdf_lut(
     if variant not in VARIANTS:
         raise ValueError(f"variant {variant!r}: choose one of {', '.join(VARIANTS)}")
     height = width if height is None else height
-    mu = (np.arange(width) + 0.5) / width
-    points = hammersley(samples)
-    chunk = max(1, _CHUNK_ELEMENTS // width)
-    ab = np.zeros((height, width, 2))
-    for j in range(height):
-        for start in range(0, samples, chunk):
-            ab[j] += _sample_sums(mu, (j + 0.5) / height, points[start : start + chunk])
+    ab = np.empty((height, width, 2))
+    native.load("brdf_lut").sample_sums(hammersley(samples), ab)  # row j: r = (j + 1/2) / height
     ab /= samples
     if variant == "multiscatter":
         return np.stack([ab[..., 1], ab[..., 0] + ab[..., 1]], axis=-1)

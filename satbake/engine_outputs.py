@@ -300,7 +300,7 @@ def cached_brdf_lut(size: int, samples: int, variant: str) -> tuple[np.ndarray, 
     from satbake.brdf_lut import brdf_lut
 
     folder = lut_cache_dir()
-    path = folder / f"{variant}_{size}x{size}_{samples}_v{__version__}.npy"
+    path = folder / f"{variant}_{size}x{size}_{samples}_v{__version__}_compiled.npy"
     try:
         lut = np.load(path)
         if lut.shape == (size, size, 2):

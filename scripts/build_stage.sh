@@ -18,5 +18,6 @@ for stage in "$@"; do
   so=$(ls "$dir"/"$stage".*.so)
   cp "$so" "$dest/.$(basename "$so").new"
   mv -f "$dest/.$(basename "$so").new" "$dest/$(basename "$so")"
+  cp "$dir/build_info.py" "$dest/build_info.py"
   echo "build_stage: $stage -> $dest/$(basename "$so")"
 done

@@ -5,7 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-.venv/bin/python -m build -q --wheel --outdir "$work/dist" . >/dev/null
+# --no-isolation: the locked build tools of .venv, not whatever the index serves today
+.venv/bin/python -m build -q --wheel --no-isolation --outdir "$work/dist" . >/dev/null
 wheel=$(ls "$work"/dist/satbake-*.whl)
 # Reuse the dependencies already in .venv through a .pth path entry (a plain path: .pth files
 # there, such as the editable hook of the checkout, are not processed), and take satbake itself

@@ -148,3 +148,20 @@ def test_hammersley_points():
     points = brdf_lut.hammersley(8)
     np.testing.assert_array_equal(points[:, 0], np.arange(8) / 8)
     np.testing.assert_array_equal(points[:, 1], [0, 0.5, 0.25, 0.75, 0.125, 0.625, 0.375, 0.875])
+
+
+@pytest.mark.parametrize("samples", [64, 1024])
+def test_compiled_sums_are_the_reference_estimator(samples):
+    """The compiled estimator of ``brdf_lut`` is ``reference_sample_sums`` (numpy) summed in
+    another order.  Each weight G2 / G1(v) is in [0, 1], so each sum of S terms differs by at most
+    2 (S - 1) u S between the two orders, plus a few ulps per term where the two evaluate a term
+    differently ((1 - v.h)^5 as pow or as products): bound 2 S^2 u + 16 S u, u = 2^-53."""
+    width, height = 8, 6
+    lut = brdf_lut.brdf_lut(width, height, samples=samples) * samples
+    points = brdf_lut.hammersley(samples)
+    mu = (np.arange(width) + 0.5) / width
+    reference = np.stack(
+        [brdf_lut.reference_sample_sums(mu, (j + 0.5) / height, points) for j in range(height)]
+    )
+    u = 2.0**-53
+    np.testing.assert_allclose(lut, reference, rtol=0, atol=2 * samples**2 * u + 16 * samples * u)
