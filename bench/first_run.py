@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, ROOT, log, machine_info, write_json  # noqa: E402
+from _common import RESULTS, ROOT, log, machine_info, write_json
 
 PROBE = ROOT / "examples" / "probes" / "courtyard.exr"
 TARGET = 2.0
