@@ -356,9 +356,9 @@ WORKER_PLAN_CACHE_MIB = 256  # satbake.resample plans a worker keeps for the pro
 def _leave_worker() -> None:
     """A worker's exit handler: flush the logs and leave with ``os._exit(0)``.
 
-    Registered when the worker starts, so the handlers of everything imported later (numba's)
-    run before it; what it skips is logging's own handler (done here) and the interpreter's
-    finalisation (unloading numba's compiled code, OpenEXR, OpenColorIO, numpy: 0.1-0.2 s, which
+    Registered when the worker starts, so the handlers of everything imported later run before
+    it; what it skips is logging's own handler (done here) and the interpreter's
+    finalisation (unloading OpenEXR, OpenColorIO, numpy and the compiled kernels: 0.1 s, which
     the pool's shutdown would wait for).  A worker reaches it only through a normal exit, after
     the pool's shutdown sentinel, when its exit status is 0 anyway.
     """
@@ -373,8 +373,8 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
     """In each worker: die with the parent, leave SIGINT to the parent, log like the parent,
     install test faults, keep resampling plans for later probes of the same geometry
     (``satbake.resample``; ``$SATBAKE_PLAN_CACHE_MIB``, default 256), and use ``threads``
-    compiled-kernel threads (0: numba's default; a
-    ``NUMBA_NUM_THREADS`` / ``SATBAKE_CPU_THREADS`` already in the environment is kept).
+    compiled-kernel threads (0: all the CPUs this process may run on; a
+    ``SATBAKE_CPU_THREADS`` already in the environment is kept).
 
     Workers share the CPUs: ``jobs`` workers of ``cpu_count`` threads each would oversubscribe
     them, and a parallel kernel then waits at its barrier for a thread the OS has preempted (a
@@ -394,13 +394,11 @@ def _worker_init(log_format: str, log_level: int, threads: int = 0) -> None:
 
         resample.PLAN_CACHE_BYTES = plan_cache_bytes()
 
-    if threads > 0:  # a user's own NUMBA_NUM_THREADS / SATBAKE_CPU_THREADS win
-        os.environ.setdefault("NUMBA_NUM_THREADS", str(threads))  # before numba loads here
-        os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))  # cpu backend's table builds
-        numba = sys.modules.get("numba")
-        if numba is not None:
-            wanted = int(os.environ["NUMBA_NUM_THREADS"])
-            numba.set_num_threads(max(1, min(wanted, numba.config.NUMBA_NUM_THREADS)))
+    if threads > 0:  # a user's own SATBAKE_CPU_THREADS wins
+        os.environ.setdefault("SATBAKE_CPU_THREADS", str(threads))
+        from satbake import native
+
+        native.set_threads(native.default_threads())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):

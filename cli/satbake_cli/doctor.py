@@ -11,7 +11,7 @@ from typing import Any
 
 from satbake_cli import exitcodes
 
-LIBRARIES = ("numpy", "OpenImageIO", "PyOpenColorIO", "OpenEXR", "moderngl", "pyopencl", "numba")
+LIBRARIES = ("numpy", "OpenImageIO", "PyOpenColorIO", "OpenEXR", "moderngl", "pyopencl")
 
 
 def register(sub: Any) -> None:
@@ -26,6 +26,24 @@ def _version(name: str) -> str:
     except Exception as exc:  # a broken install is exactly what doctor reports
         return f"missing ({exc.__class__.__name__}: {exc})"
     return str(getattr(module, "__version__", getattr(module, "VERSION", "installed")))
+
+
+def _kernels() -> dict[str, Any]:
+    """The compiled CPU kernels: the ISA level and compiler of the build, and whether they load
+    on this CPU."""
+    try:
+        from satbake import native
+        from satbake.native import build_info
+
+        native.load("texels")
+    except Exception as exc:  # a broken install or an older CPU is what doctor reports
+        return {"ok": False, "reason": f"{exc.__class__.__name__}: {exc}"}
+    return {
+        "ok": True,
+        "isa": build_info.ISA or "compiler default",
+        "compiler": build_info.COMPILER,
+        "threads": native.get_threads(),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "libraries": {name: _version(name) for name in LIBRARIES},
+        "kernels": _kernels(),
         "backends": [row.__dict__ for row in rows],
         "auto": auto,
     }
@@ -54,6 +73,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"satbake {__version__} on Python {report['python']} ({report['platform']})")
         for name, version in report["libraries"].items():
             print(f"  {name:<14} {version}")
+        kernels = report["kernels"]
+        if kernels["ok"]:
+            print(
+                f"compiled kernels: {kernels['isa']}, {kernels['compiler']}, "
+                f"{kernels['threads']} threads"
+            )
+        else:
+            print(f"compiled kernels: cannot load: {kernels['reason']}")
         print("backends:")
         for row in rows:
             state = row.device if row.available else f"unavailable: {row.reason}"

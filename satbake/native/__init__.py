@@ -16,6 +16,8 @@ import importlib
 import os
 from types import ModuleType
 
+from satbake.errors import BackendUnavailable
+
 STAGES = (
     "texels",
     "sat_plan",
@@ -46,8 +48,8 @@ _loaded: dict[str, ModuleType] = {}
 
 
 def _check_cpu() -> None:
-    """Raise RuntimeError, before any compiled code runs, if this CPU lacks an instruction set
-    the build was compiled for (``build_info.ISA``: x86-64-v3 by default on x86-64)."""
+    """Raise BackendUnavailable (exit code 4), before any compiled code runs, if this CPU lacks
+    an instruction set the build was compiled for (``build_info.ISA``: x86-64-v3 on x86-64)."""
     from satbake.native import build_info
 
     if not build_info.CPU_FLAGS:
@@ -64,7 +66,7 @@ def _check_cpu() -> None:
         return
     missing = sorted(set(build_info.CPU_FLAGS) - set(flags))
     if missing:
-        raise RuntimeError(
+        raise BackendUnavailable(
             f"this build of satbake's kernels needs a {build_info.ISA} CPU (missing: "
             f"{' '.join(missing)}); rebuild it for this one: pip install --no-binary satbake "
             "-C cmake.define.SATBAKE_ISA=x86-64-v2 satbake"
