@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
 import os
 from collections.abc import Callable
@@ -462,3 +463,19 @@ def test_gl_error_is_checked(monkeypatch):
         monkeypatch.undo()
         backend.release(staged)
     assert math.isfinite(backend.build(img, plan_encoding(img, 1, "paper")).data.sum())
+
+
+@pytest.mark.parametrize("name", ["gl", "cl"])
+def test_run_time_compilation_is_announced(name, caplog):
+    """The GPU-API backends compile their kernels at run time (the drivers cache them): the
+    first compilation of a backend says so on the ``satbake.compile`` logger, which the CLI
+    shows on a terminal."""
+    caplog.set_level(logging.INFO, logger="satbake.compile")
+    backend = backends.create(name)  # a new one: the session's have compiled already
+    try:
+        face = np.random.default_rng(7).random((16, 16, 3), dtype=np.float32)
+        backend.build(face, plan_encoding(face, 1, "wrap"))
+    finally:
+        backend.close()
+    notices = [r.getMessage() for r in caplog.records if r.name == "satbake.compile"]
+    assert notices and notices[0].startswith(f"{name}: compiling kernels for ")

@@ -65,6 +65,9 @@ def _configure_logging(quiet: bool) -> None:
     logger.addHandler(handler)
     logger.setLevel(logging.ERROR if quiet else logging.WARNING)
     logger.propagate = False
+    # What a GPU-API backend compiles at run time, on a terminal (satbake.backends.device).
+    shown = not quiet and sys.stderr.isatty()
+    logging.getLogger("satbake.compile").setLevel(logging.INFO if shown else logging.NOTSET)
 
 
 def entry() -> NoReturn:

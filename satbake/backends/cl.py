@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from satbake import kernels
-from satbake.backends.device import StagedBuild
+from satbake.backends.device import StagedBuild, compiling
 from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
 from satbake.sat import EncodingPlan
@@ -296,9 +296,10 @@ class CLBackend(StagedBuild):
         if key not in self._programs:
             src = kernels.source("cl", "sat.cl", defines)
             try:
-                program = self._cl.Program(self.ctx, src).build(
-                    options=["-I", str(kernels.root("cl"))]
-                )
+                with compiling(self, f"sat.cl ({channels} channels, type {sat_type})"):
+                    program = self._cl.Program(self.ctx, src).build(
+                        options=["-I", str(kernels.root("cl"))]
+                    )
             except self._cl.Error as exc:
                 raise BackendUnavailable(
                     f"OpenCL could not build sat.cl ({defines}): {exc}"

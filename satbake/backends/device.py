@@ -1,4 +1,5 @@
-"""What the GPU-API backends (``gl``, ``cl``) share: a table build in four timed steps.
+"""What the GPU-API backends (``gl``, ``cl``) share: a table build in four timed steps, and
+notices on the ``satbake.compile`` logger while they compile kernels at run time.
 
 A device backend stages the face on the device (``upload``), builds the table there
 (``build_on_device``), reads it back (``download``) and recycles both buffers (``release``);
@@ -9,12 +10,39 @@ records ``upload_s``, ``build_s`` and ``download_s`` in the table's timings (wha
 
 from __future__ import annotations
 
+import logging
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 
 from satbake.sat import EncodingPlan, SatTable
+
+COMPILE_LOG = logging.getLogger("satbake.compile")
+"""INFO records while a GPU-API backend compiles its kernels (the CLI shows them on a terminal):
+the only compilation left at run time; each driver caches what it compiled for later runs."""
+SLOW_COMPILE_S = 0.5
+
+
+@contextmanager
+def compiling(backend: Any, what: str) -> Iterator[None]:
+    """Wrap one run-time kernel compilation of ``backend`` (``what``: the source and its
+    variant): the first one of a backend says so, and any that takes over
+    :data:`SLOW_COMPILE_S` reports its time."""
+    if not getattr(backend, "_compile_noticed", False):
+        backend._compile_noticed = True
+        COMPILE_LOG.info(
+            "%s: compiling kernels for %s (the driver caches them for later runs)",
+            backend.name,
+            backend.device().split(" | ")[0].split(" (")[0],
+        )
+    start = time.perf_counter()
+    yield
+    elapsed = time.perf_counter() - start
+    if elapsed > SLOW_COMPILE_S:
+        COMPILE_LOG.info("%s: compiled %s in %.1f s", backend.name, what, elapsed)
 
 
 class StagedBuild:

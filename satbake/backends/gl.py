@@ -30,7 +30,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from satbake import kernels
-from satbake.backends.device import StagedBuild
+from satbake.backends.device import StagedBuild, compiling
 from satbake.backends.scan import GPU_SCAN, SOFTWARE_SCAN
 from satbake.errors import BackendUnavailable, SettingsError
 from satbake.sat import EncodingPlan
@@ -484,11 +484,12 @@ class GLBackend(StagedBuild):
         if key not in self._programs:
             prog: Any
             try:
-                if isinstance(name, tuple):
-                    vert, frag = (kernels.source("gl", n, merged) for n in name)
-                    prog = self.ctx.program(vertex_shader=vert, fragment_shader=frag)
-                else:
-                    prog = self.ctx.compute_shader(kernels.source("gl", name, merged))
+                with compiling(self, str(name)):
+                    if isinstance(name, tuple):
+                        vert, frag = (kernels.source("gl", n, merged) for n in name)
+                        prog = self.ctx.program(vertex_shader=vert, fragment_shader=frag)
+                    else:
+                        prog = self.ctx.compute_shader(kernels.source("gl", name, merged))
             except Exception as exc:
                 raise BackendUnavailable(
                     f"GL could not compile {name} with {merged}: {exc}"
