@@ -45,9 +45,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import paraboloid as pb
 from satbake.diffuse import (
     DETAIL_SH_ORDER,
@@ -254,154 +254,7 @@ class Level:
 
 
 # --------------------------------------------------------------------------------------------
-# Fast SAT evaluation (numba).  Reference: SatTable.sample; tests compare the two.
-
-
-@numba.njit(cache=True)
-def _anchor_set(c: int, order: int, w: int) -> tuple[int, int, float]:  # pragma: no cover
-    """First anchor, anchor count (1 or 2) and weight: sat.py's centred kernel at integer c."""
-    h = order * (w - 1)
-    if h % 2 == 0:
-        return c + h // 2, 1, 1.0
-    return c + (h - 1) // 2, 2, 0.5
-
-
-@numba.njit(cache=True, inline="always")
-def _comb_u64(
-    table: np.ndarray, ay: int, ax: int, w: int, coef: np.ndarray, acc: np.ndarray
-) -> None:
-    """``acc[ch] +=`` the signed combination of a 64-bit wrap table (uint64 view ``[M, M, C]``)
-    at one anchor, every channel in one pass over the corners (exact mod 2^64)."""
-    channels = acc.shape[0]
-    sums = np.zeros(channels, np.uint64)
-    n = coef.shape[0]
-    for l in range(n):
-        y = ay - l * w
-        if y < 0:
-            continue
-        for k in range(n):
-            x = ax - k * w
-            if x < 0:
-                continue
-            m = np.uint64(coef[l] * coef[k] + (1 << 20))
-            for ch in range(channels):
-                t = table[y, x, ch]
-                sums[ch] += m * t - np.uint64(1 << 20) * t
-    for ch in range(channels):
-        acc[ch] += float(np.int64(sums[ch]))
-
-
-@numba.njit(cache=True, inline="always")
-def _comb_u128(
-    table: np.ndarray, ay: int, ax: int, w: int, coef: np.ndarray, acc: np.ndarray
-) -> None:
-    """``acc[ch] +=`` the signed combination of a 128-bit wrap table (uint32 limbs
-    ``[M, M, C, 4]``) at one anchor, every channel in one pass over the corners: positive and
-    negative terms summed apart as 128-bit (lo, hi) words, their difference decoded."""
-    mask = np.uint64(0xFFFFFFFF)
-    s32 = np.uint64(32)
-    channels = acc.shape[0]
-    plo = np.zeros(channels, np.uint64)
-    phi = np.zeros(channels, np.uint64)
-    nlo = np.zeros(channels, np.uint64)
-    nhi = np.zeros(channels, np.uint64)
-    n = coef.shape[0]
-    for l in range(n):
-        y = ay - l * w
-        if y < 0:
-            continue
-        for k in range(n):
-            x = ax - k * w
-            if x < 0:
-                continue
-            c = coef[l] * coef[k]
-            m = np.uint64(abs(c))
-            for ch in range(channels):
-                l0 = np.uint64(table[y, x, ch, 0])
-                l1 = np.uint64(table[y, x, ch, 1])
-                hi = np.uint64(table[y, x, ch, 2]) | (np.uint64(table[y, x, ch, 3]) << s32)
-                p0 = l0 * m  # < 2^40
-                p1 = l1 * m  # < 2^40
-                lo = p0 + ((p1 & mask) << s32)
-                carry = (p1 >> s32) + (np.uint64(1) if lo < p0 else np.uint64(0))
-                hi = hi * m + carry
-                if c > 0:
-                    new = plo[ch] + lo
-                    phi[ch] += hi + (np.uint64(1) if new < plo[ch] else np.uint64(0))
-                    plo[ch] = new
-                else:
-                    new = nlo[ch] + lo
-                    nhi[ch] += hi + (np.uint64(1) if new < nlo[ch] else np.uint64(0))
-                    nlo[ch] = new
-    for ch in range(channels):
-        lo = plo[ch] - nlo[ch]
-        hi = phi[ch] - nhi[ch] - (np.uint64(1) if plo[ch] < nlo[ch] else np.uint64(0))
-        if hi >> np.uint64(63):
-            lo = ~lo + np.uint64(1)
-            hi = ~hi + (np.uint64(1) if lo == np.uint64(0) else np.uint64(0))
-            acc[ch] += -(float(hi) * 18446744073709551616.0 + float(lo))
-        else:
-            acc[ch] += float(hi) * 18446744073709551616.0 + float(lo)
-
-
-@numba.njit(cache=True, inline="always")
-def _comb_float(
-    table: np.ndarray, ay: int, ax: int, w: int, coef: np.ndarray, acc: np.ndarray
-) -> None:
-    """``acc[ch] +=`` the signed combination of a float table ``[M, M, C]`` at one anchor (each
-    channel's float64 terms summed in corner order, then added)."""
-    channels = acc.shape[0]
-    sums = np.zeros(channels)
-    n = coef.shape[0]
-    for l in range(n):
-        y = ay - l * w
-        if y < 0:
-            continue
-        for k in range(n):
-            x = ax - k * w
-            if x < 0:
-                continue
-            for ch in range(channels):
-                sums[ch] += coef[l] * coef[k] * float(table[y, x, ch])
-    for ch in range(channels):
-        acc[ch] += sums[ch]
-
-
-@numba.njit(parallel=True, cache=True)
-def _filter_kernel(
-    kind: int,
-    t64: np.ndarray,
-    t128: np.ndarray,
-    tf: np.ndarray,
-    rows: np.ndarray,
-    cols: np.ndarray,
-    widths: np.ndarray,
-    coef: np.ndarray,
-    scale: np.ndarray,
-    offset: np.ndarray,
-    out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
-    """Centred filters at ``(rows, cols)`` with per-texel widths; kind 0 u64, 1 u128, 2 float.
-    Each anchor's corners are read once for all channels (1.2-1.3x faster than per channel;
-    every channel's sums in the same order, so the same results to the bit)."""
-    order = coef.shape[0] - 1
-    channels = out.shape[1]
-    for q in numba.prange(rows.shape[0]):
-        w = widths[q]
-        ay0, ny, fy = _anchor_set(rows[q], order, w)
-        ax0, nx, fx = _anchor_set(cols[q], order, w)
-        norm = 1.0 / float(w) ** (2 * order)
-        acc = np.zeros(channels)
-        for dy in range(ny):
-            for dx in range(nx):
-                if kind == 0:
-                    _comb_u64(t64, ay0 + dy, ax0 + dx, w, coef, acc)
-                elif kind == 1:
-                    _comb_u128(t128, ay0 + dy, ax0 + dx, w, coef, acc)
-                else:
-                    _comb_float(tf, ay0 + dy, ax0 + dx, w, coef, acc)
-        for ch in range(channels):
-            out[q, ch] = acc[ch] * fy * fx * norm * scale[ch] + offset[ch]
+# Fast SAT evaluation (compiled).  Reference: SatTable.sample; tests compare the two.
 
 
 def sat_filter(
@@ -409,8 +262,10 @@ def sat_filter(
 ) -> np.ndarray:
     """Centred filters at integer texels with per-texel integer widths, float64 ``[K, C]``.
 
-    The same values as :meth:`SatTable.sample` (the reference gather), evaluated in numba.
-    Every read must lie inside the table (the caller pads; checked here).
+    The same values as :meth:`SatTable.sample` (the reference gather), evaluated compiled
+    (texels in parallel, every anchor's corners read once for all channels, each channel's sums
+    in the reference's corner order).  Every read must lie inside the table (the caller pads;
+    checked here).
     """
     rows = np.ascontiguousarray(rows, dtype=np.int64).ravel()
     cols = np.ascontiguousarray(cols, dtype=np.int64).ravel()
@@ -425,20 +280,18 @@ def sat_filter(
     coef = lattice_weights(table.order).astype(np.int64)
     offset = np.asarray(plan.offset, dtype=np.float64)
     data = np.ascontiguousarray(table.data)
-    t64 = np.zeros((1, 1, 1), dtype=np.uint64)
-    t128 = np.zeros((1, 1, 1, 4), dtype=np.uint32)
-    tf = np.zeros((1, 1, 1))
-    if table.encoding == "wrap":
-        assert plan.step is not None
-        scale = np.asarray(plan.step, dtype=np.float64)
-        if plan.bits == 64:
-            kind, t64 = 0, data.view(np.uint64)[..., 0]
-        else:
-            kind, t128 = 1, data
-    else:
-        kind, scale, tf = 2, np.ones(table.channels), data.astype(np.float64)
+    args = (rows, cols, widths, coef)
     out = np.empty((rows.size, table.channels))
-    _filter_kernel(kind, t64, t128, tf, rows, cols, widths, coef, scale, offset, out)
+    kernels = native.load("chain")
+    if table.encoding != "wrap":  # float32 or float64 tables, read as float64
+        kernels.filter_float(data, *args, np.ones(table.channels), offset, out)
+        return out
+    assert plan.step is not None
+    step = np.asarray(plan.step, dtype=np.float64)
+    if plan.bits == 64:
+        kernels.filter_u64(data.view(np.uint64)[..., 0], *args, step, offset, out)
+    else:
+        kernels.filter_u128(data, *args, step, offset, out)
     return out
 
 

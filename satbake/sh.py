@@ -1,4 +1,4 @@
-"""Real spherical harmonics: basis, projection and evaluation (numba), with reflection symmetry.
+"""Real spherical harmonics: basis, projection and evaluation (compiled), with reflection symmetry.
 
 **Basis**: real, orthonormal, no Condon-Shortley phase, polar axis world +Z, index
 ``l^2 + l + m``; for l <= 2 exactly the polynomials of Sloan (2008) / three.js
@@ -21,9 +21,9 @@ from __future__ import annotations
 import functools
 import math
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import paraboloid as pb
 
 __all__ = [
@@ -84,109 +84,17 @@ def band_index(lmax: int) -> np.ndarray:
 def sh_project(
     dirs: np.ndarray, solid_angle: np.ndarray, values: np.ndarray, lmax: int
 ) -> np.ndarray:
-    """``c_lm = sum Y_lm(d) v Omega`` ``[(lmax + 1)^2, C]`` over points (numba, any lmax)."""
+    """``c_lm = sum Y_lm(d) v Omega`` ``[(lmax + 1)^2, C]`` over points (compiled, any lmax).
+
+    The points are summed in 64 blocks (in parallel), then the blocks in order.
+    """
     d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
     v = np.asarray(values, dtype=np.float64)
     v = v.reshape(d.shape[0], -1) * np.asarray(solid_angle, dtype=np.float64).reshape(-1, 1)
     blocks = 64
-    partial = np.zeros((blocks, (lmax + 1) ** 2, v.shape[1]))
-    _sh_project_kernel(d, np.ascontiguousarray(v), lmax, partial)
+    partial = np.empty((blocks, (lmax + 1) ** 2, v.shape[1]))
+    native.load("sh").project(d, np.ascontiguousarray(v), lmax, partial)
     return np.asarray(partial.sum(axis=0))
-
-
-@numba.njit(cache=True)
-def _sh_norms(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
-    """``K_lm`` (times sqrt 2 for m != 0) for l, m >= 0, ``[lmax + 1, lmax + 1]``."""
-    out = np.zeros((lmax + 1, lmax + 1))
-    for l in range(lmax + 1):
-        for m in range(l + 1):
-            ratio = 1.0
-            for k in range(l - m + 1, l + m + 1):
-                ratio /= k
-            out[l, m] = math.sqrt((2 * l + 1) / (4.0 * math.pi) * ratio)
-            if m > 0:
-                out[l, m] *= math.sqrt(2.0)
-    return out
-
-
-@numba.njit(cache=True)
-def _sh_recurrence(lmax: int) -> np.ndarray:  # pragma: no cover - compiled
-    """``[2, lmax + 1, lmax + 1]``: ``(2l - 1) / (l - m)`` and ``(l + m - 1) / (l - m)``, the
-    factors of ``P_l^m = a z P_(l-1)^m - b P_(l-2)^m`` (multiplications instead of divisions)."""
-    out = np.zeros((2, lmax + 1, lmax + 1))
-    for l in range(lmax + 1):
-        for m in range(l):
-            out[0, l, m] = (2 * l - 1) / (l - m)
-            out[1, l, m] = (l + m - 1) / (l - m)
-    return out
-
-
-@numba.njit(cache=True, inline="always")
-def _sh_basis_at(
-    x: float, y: float, z: float, norms: np.ndarray, rec: np.ndarray, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``out[l^2 + l + m] = Y_lm(x, y, z)`` for l <= lmax (the basis of :func:`sh_basis`):
-    cos / sin (m phi) by the angle-addition recurrence, P_l^m by :func:`_sh_recurrence`."""
-    lmax = norms.shape[0] - 1
-    cm, sm = 1.0, 0.0  # cos(m phi) sin^m(theta), sin(m phi) sin^m(theta) at m
-    pmm = 1.0
-    for m in range(lmax + 1):
-        if m > 0:
-            cm, sm = cm * x - sm * y, cm * y + sm * x
-            pmm *= 2 * m - 1
-        p_prev = 0.0
-        p = pmm
-        for l in range(m, lmax + 1):
-            if l == m + 1:
-                p_prev, p = p, (2 * m + 1) * z * pmm
-            elif l > m + 1:
-                p_prev, p = p, rec[0, l, m] * z * p - rec[1, l, m] * p_prev
-            base = l * l + l
-            if m == 0:
-                out[base] = norms[l, 0] * p
-            else:
-                out[base + m] = norms[l, m] * cm * p
-                out[base - m] = norms[l, m] * sm * p
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_eval_kernel(
-    dirs: np.ndarray, coeffs: np.ndarray, lmax: int, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``out[q] = sum_lm coeffs[lm] Y_lm(dirs[q])``, in blocks of 256 points (one basis buffer
-    per block; the coefficients transposed so each channel's dot product is contiguous)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    count, channels = dirs.shape[0], coeffs.shape[1]
-    by_channel = np.ascontiguousarray(coeffs.T)
-    for b in numba.prange((count + 255) // 256):
-        basis = np.empty(coeffs.shape[0])
-        for q in range(b * 256, min(count, b * 256 + 256)):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for c in range(channels):
-                acc = 0.0
-                for k in range(basis.shape[0]):
-                    acc += by_channel[c, k] * basis[k]
-                out[q, c] = acc
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_project_kernel(
-    dirs: np.ndarray, values: np.ndarray, lmax: int, partial: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """``partial[b] = sum over block b of Y_lm(d) values`` (summed by the caller)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    channels = values.shape[1]
-    blocks = partial.shape[0]
-    count = dirs.shape[0]
-    for b in numba.prange(blocks):
-        basis = np.empty(partial.shape[1])
-        for q in range(b * count // blocks, (b + 1) * count // blocks):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for k in range(basis.shape[0]):
-                for c in range(channels):
-                    partial[b, k, c] += basis[k] * values[q, c]
 
 
 # --------------------------------------------------------------------------------------------
@@ -216,96 +124,16 @@ def _reflection_classes(lmax: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return order, starts, signs
 
 
-@numba.njit(parallel=True, cache=True)
-def _sh_eval_reflect_kernel(
-    dirs: np.ndarray,
-    coeffs: np.ndarray,
-    order: np.ndarray,
-    starts: np.ndarray,
-    signs: np.ndarray,
-    lmax: int,
-    out: np.ndarray,
-) -> None:  # pragma: no cover - compiled
-    """``out[p, q] = sum_lm coeffs[lm] Y_lm(reflection p of dirs[q])``; ``coeffs [C', n]`` in
-    class order (``order``; C' = C rounded up to a multiple of 3, zero rows), one class partial
-    sum each, in blocks of 256 points.  Three channels share each pass over the basis: three
-    independent sums in flight instead of one (each still in index order, so the result is the
-    same to the bit; 1.4x faster at lmax 32)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    count, channels, size = dirs.shape[0], out.shape[2], coeffs.shape[1]
-    groups = starts.shape[0] - 1
-    for b in numba.prange((count + 255) // 256):
-        basis = np.empty(size)
-        sorted_basis = np.empty(size)
-        partial = np.empty((groups, coeffs.shape[0]))
-        for q in range(b * 256, min(count, b * 256 + 256)):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for j in range(size):
-                sorted_basis[j] = basis[order[j]]
-            for c in range(0, coeffs.shape[0], 3):
-                for g in range(groups):
-                    a0, a1, a2 = 0.0, 0.0, 0.0
-                    for j in range(starts[g], starts[g + 1]):
-                        v = sorted_basis[j]
-                        a0 += coeffs[c, j] * v
-                        a1 += coeffs[c + 1, j] * v
-                        a2 += coeffs[c + 2, j] * v
-                    partial[g, c], partial[g, c + 1], partial[g, c + 2] = a0, a1, a2
-            for p in range(signs.shape[0]):
-                for c in range(channels):
-                    value = 0.0
-                    for g in range(groups):
-                        value += signs[p, g] * partial[g, c]
-                    out[p, q, c] = value
-
-
-@numba.njit(parallel=True, cache=True)
-def _sh_project_reflect_kernel(
-    dirs: np.ndarray,
-    values: np.ndarray,
-    order: np.ndarray,
-    starts: np.ndarray,
-    signs: np.ndarray,
-    lmax: int,
-    partial: np.ndarray,
-) -> None:  # pragma: no cover - compiled
-    """``partial[b, j] = sum over block b of Y_order[j](d) x`` the class-signed sum of the 8
-    reflections' ``values [8, K, C]`` (class order; summed and reordered by the caller)."""
-    norms = _sh_norms(lmax)
-    rec = _sh_recurrence(lmax)
-    count, channels = dirs.shape[0], values.shape[2]
-    blocks, groups = partial.shape[0], starts.shape[0] - 1
-    for b in numba.prange(blocks):
-        basis = np.empty(partial.shape[1])
-        signed = np.empty((groups, channels))
-        for q in range(b * count // blocks, (b + 1) * count // blocks):
-            _sh_basis_at(dirs[q, 0], dirs[q, 1], dirs[q, 2], norms, rec, basis)
-            for g in range(groups):
-                for c in range(channels):
-                    acc = 0.0
-                    for p in range(signs.shape[0]):
-                        acc += signs[p, g] * values[p, q, c]
-                    signed[g, c] = acc
-            for g in range(groups):
-                for j in range(starts[g], starts[g + 1]):
-                    bj = basis[order[j]]
-                    for c in range(channels):
-                        partial[b, j, c] += bj * signed[g, c]
-
-
 def sh_evaluate_reflected(coeffs: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """SH ``[8, K, C]`` at the 8 reflections (``p = fx + 2 fy + 4 fz``) of ``dirs [K, 3]``."""
     lmax = math.isqrt(coeffs.shape[0]) - 1
     order, starts, signs = _reflection_classes(lmax)
     d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).reshape(-1, 3))
-    if not d.flags.writeable:  # (cached directions): one compiled specialisation, not two
-        d = d.copy()
     channels = coeffs.shape[1]
     by_class = np.zeros((-(-channels // 3) * 3, order.size))  # channels padded to threes
     by_class[:channels] = np.asarray(coeffs, dtype=np.float64)[order].T
     out = np.empty((REFLECTIONS, d.shape[0], channels))
-    _sh_eval_reflect_kernel(d, by_class, order, starts, signs, lmax, out)
+    native.load("sh").evaluate_reflected(d, by_class, order, starts, signs, lmax, out)
     return out
 
 
@@ -363,9 +191,9 @@ def sh_project_faces(values: np.ndarray, solid_angle: np.ndarray, lmax: int) -> 
         reflected[p] = _mirror(face[rows, cols], p)
     order, starts, signs = _reflection_classes(lmax)
     blocks = 64
-    partial = np.zeros((blocks, (lmax + 1) ** 2, values.shape[-1]))
+    partial = np.empty((blocks, (lmax + 1) ** 2, values.shape[-1]))
     flat = np.ascontiguousarray(reflected.reshape(REFLECTIONS, h * h, -1))
-    _sh_project_reflect_kernel(
+    native.load("sh").project_reflected(
         np.ascontiguousarray(dirs.reshape(-1, 3)), flat, order, starts, signs, lmax, partial
     )
     out = np.empty_like(partial[0])
@@ -412,5 +240,6 @@ def sh_evaluate(
     d = np.asarray(dirs, dtype=np.float64)
     flat = np.ascontiguousarray(d.reshape(-1, 3))
     out = np.empty((flat.shape[0], coeffs.shape[1]))
-    _sh_eval_kernel(flat, np.ascontiguousarray(weighted, dtype=np.float64), lmax, out)
+    by_channel = np.ascontiguousarray(np.asarray(weighted, dtype=np.float64).T)
+    native.load("sh").evaluate(flat, by_channel, lmax, out)
     return out.reshape((*d.shape[:-1], coeffs.shape[1]))

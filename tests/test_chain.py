@@ -3,7 +3,7 @@ lobe shape, accuracy against brute force, cube addressing.
 
 Synthetic probes are equirect arrays wrapped in :class:`SyntheticProbe` (the interface
 ``to_dual_paraboloid`` and ``groundtruth.source_texels`` use), small enough (64-texel faces) to keep
-the whole file to a few seconds once numba's cache is warm.
+the whole file to a few seconds.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def _energy(level_faces: np.ndarray, size: int, padding: int = 1) -> np.ndarray:
 @pytest.mark.parametrize("encoding", ["wrap", "float64", "paper"])
 @pytest.mark.parametrize("order", [1, 2, 3])
 def test_sat_filter_equals_the_reference_gather(rng, encoding, order):
-    """The numba evaluator is SatTable.sample (the reference gather) with per-texel widths.
+    """The compiled evaluator is SatTable.sample (the reference gather) with per-texel widths.
 
     wrap: bit-identical integer arithmetic, so equality up to the float64 decode (1e-15);
     float tables: the same float64 sums in the same order, 1e-15 relative.
