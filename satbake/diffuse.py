@@ -40,11 +40,11 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import paraboloid as pb
-from satbake.groundtruth import KIND_GGX, lobe_weight
+from satbake.groundtruth import KIND_GGX
 from satbake.lobes import Lobe, ignore_underflow
 from satbake.sh import (  # noqa: F401 - re-exported: SH used to live here
     band_index,
@@ -172,31 +172,14 @@ def downsample(data: np.ndarray, size: int, padding: int, new_size: int) -> np.n
         return np.array(inner, dtype=np.float64)
     omega = pb.texel_solid_angles(size, 0)
     out = np.empty((data.shape[0], new_size, new_size, data.shape[-1]))
-    _downsample_kernel(data, omega, int(padding), int(b), out)
+    native.load("diffuse").downsample(_contiguous(data), omega, int(padding), int(b), out)
     return out
 
 
-@numba.njit(parallel=True, cache=True)
-def _downsample_kernel(data, omega, padding, b, out):
-    """out[f, J, I] = sum_(b x b block) F omega / sum omega, float64 accumulation."""
-    faces, n, channels = out.shape[0], out.shape[1], out.shape[3]
-    for row in numba.prange(faces * n):
-        f = row // n
-        jj = row - f * n
-        acc = np.zeros(channels)
-        for ii in range(n):
-            acc[:] = 0.0
-            total = 0.0
-            for dj in range(b):
-                j = jj * b + dj
-                for di in range(b):
-                    i = ii * b + di
-                    w = omega[j, i]
-                    total += w
-                    for c in range(channels):
-                        acc[c] += float(data[f, padding + j, padding + i, c]) * w
-            for c in range(channels):
-                out[f, jj, ii, c] = acc[c] / total
+def _contiguous(data: np.ndarray) -> np.ndarray:
+    """``data`` C-contiguous, float32 kept, anything else as float64 (the kernels' two types)."""
+    dtype = np.float32 if data.dtype == np.float32 else np.float64
+    return np.ascontiguousarray(data, dtype=dtype)
 
 
 @functools.lru_cache(maxsize=16)
@@ -262,28 +245,6 @@ def bilinear(image: np.ndarray, s: np.ndarray, t: np.ndarray, padding: int = 0) 
     return np.asarray(top * (1.0 - fy) + bottom * fy)
 
 
-@numba.njit(parallel=True, cache=True)
-def _lookup_kernel(
-    faces: np.ndarray, padding: int, dirs: np.ndarray, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    m = faces.shape[1]
-    n = m - 2 * padding
-    for q in numba.prange(dirs.shape[0]):
-        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
-        f = 0 if y >= 0.0 else 1
-        den = 1.0 + abs(y)
-        px = min(max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
-        py = min(max((z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
-        x0 = min(int(np.floor(px)), m - 2)
-        y0 = min(int(np.floor(py)), m - 2)
-        fx = px - x0
-        fy = py - y0
-        for c in range(faces.shape[3]):
-            top = faces[f, y0, x0, c] * (1.0 - fx) + faces[f, y0, x0 + 1, c] * fx
-            bottom = faces[f, y0 + 1, x0, c] * (1.0 - fx) + faces[f, y0 + 1, x0 + 1, c] * fx
-            out[q, c] = top * (1.0 - fy) + bottom * fy
-
-
 def lookup(faces: np.ndarray, padding: int, dirs: np.ndarray) -> np.ndarray:
     """Bilinear lookup ``[..., C]`` of dual-paraboloid images ``[2, M, M, C]`` by direction.
 
@@ -292,10 +253,9 @@ def lookup(faces: np.ndarray, padding: int, dirs: np.ndarray) -> np.ndarray:
     """
     d = np.asarray(dirs, dtype=np.float64)
     flat = np.ascontiguousarray(d.reshape(-1, 3))
-    if not flat.flags.writeable:  # (cached directions): one compiled specialisation, not two
-        flat = flat.copy()
     out = np.empty((flat.shape[0], faces.shape[-1]))
-    _lookup_kernel(np.ascontiguousarray(faces, dtype=np.float64), int(padding), flat, out)
+    image = np.ascontiguousarray(faces, dtype=np.float64)
+    native.load("diffuse").lookup(image, int(padding), flat, out)
     return out.reshape((*d.shape[:-1], faces.shape[-1]))
 
 
@@ -304,11 +264,14 @@ def decompose(
     faces: Faces, threshold: float = 8.0, max_lights: int = MAX_LIGHTS, lmax: int = DETAIL_SH_ORDER
 ) -> Environment:
     """Split ``faces`` into lights, residual and the residual's SH (module docstring)."""
-    data = np.ascontiguousarray(faces.data)
+    kernels = native.load("diffuse")
+    data = _contiguous(faces.data)
     disc = pb.disc_solid_angles(faces.size, faces.padding)
     luma = np.asarray(LUMA, dtype=np.float64)
     lum = np.empty(data.shape[:3])
-    mean = _luminance_and_mean(data, disc, luma, lum) / (4.0 * math.pi)
+    total = np.empty(data.shape[-1])
+    kernels.luminance_and_mean(data, disc, luma, lum, total)
+    mean = total / (4.0 * math.pi)
     mean_lum = float(mean @ luma)
     inside = np.broadcast_to(disc > 0.0, lum.shape)
     disc_lum = lum[inside]
@@ -318,7 +281,7 @@ def decompose(
             cap, float(np.partition(disc_lum, disc_lum.size - max_lights - 1)[-max_lights - 1])
         )
     residual = np.empty(data.shape)
-    _cap_residual(data, lum, cap, residual)
+    kernels.cap_residual(data, lum, cap, residual)
     bright = inside & (lum > cap)
     face, row, col = np.nonzero(bright)
     c = pb.coordinates(faces.size, faces.padding)
@@ -347,85 +310,23 @@ def decompose(
     return Environment(faces, residual, lights, cap, sh, mean)
 
 
-@numba.njit(cache=True)
-def _luminance_and_mean(data, disc, luma, lum):  # pragma: no cover - compiled
-    """lum[f, j, i] = luma . F (float64); returns sum_(f,j,i) F disc[j, i] ``[C]``."""
-    faces, m, _, channels = data.shape
-    total = np.zeros(channels)
-    for f in range(faces):
-        for j in range(m):
-            for i in range(m):
-                w = disc[j, i]
-                acc = 0.0
-                for c in range(channels):
-                    v = float(data[f, j, i, c])
-                    acc += v * luma[c]
-                    total[c] += v * w
-                lum[f, j, i] = acc
-    return total
-
-
-@numba.njit(cache=True)
-def _cap_residual(data, lum, cap, residual):  # pragma: no cover - compiled
-    """residual = F min(1, cap / lum) (float64): each texel keeps its chroma."""
-    faces, m, _, channels = data.shape
-    for f in range(faces):
-        for j in range(m):
-            for i in range(m):
-                level = lum[f, j, i]
-                scale = cap / max(level, 1e-300) if level > cap else 1.0
-                for c in range(channels):
-                    residual[f, j, i, c] = float(data[f, j, i, c]) * scale
-
-
-@numba.njit(parallel=True, cache=True, fastmath={"reassoc"})
 def _ggx_light_sums(
     queries: np.ndarray, dirs: np.ndarray, energy: np.ndarray, param: float
-) -> np.ndarray:  # pragma: no cover - compiled
-    """:func:`_light_sums` for GGX: the light loop has no branch (``lobe_weight`` is 0 behind the
-    lobe) and its sums may be reassociated (``fastmath`` reassoc only: no other IEEE shortcut),
-    so it runs in SIMD lanes: 3-4x faster, equal to the sequential sums to ~1e-15 relative
-    (every term is >= 0)."""
-    out = np.zeros((queries.shape[0], 3))
-    dx, dy, dz = dirs[:, 0].copy(), dirs[:, 1].copy(), dirs[:, 2].copy()
-    er, eg, eb = energy[:, 0].copy(), energy[:, 1].copy(), energy[:, 2].copy()
-    for q in numba.prange(queries.shape[0]):
-        qx, qy, qz = queries[q, 0], queries[q, 1], queries[q, 2]
-        r = 0.0
-        g = 0.0
-        b = 0.0
-        for k in range(dx.shape[0]):
-            w = lobe_weight(KIND_GGX, param, qx * dx[k] + qy * dy[k] + qz * dz[k])
-            r += w * er[k]
-            g += w * eg[k]
-            b += w * eb[k]
-        out[q, 0] = r
-        out[q, 1] = g
-        out[q, 2] = b
+) -> np.ndarray:
+    """:func:`_light_sums` for GGX: the light loop has no branch (the weight is 0 behind the
+    lobe) and its sums are reassociated (independent SIMD partial sums over the lights, no other
+    IEEE shortcut), equal to the sequential sums to ~1e-15 relative (every term is >= 0)."""
+    out = np.empty((queries.shape[0], 3))
+    native.load("diffuse").ggx_light_sums(queries, dirs, energy, float(param), out)
     return out
 
 
-@numba.njit(parallel=True, cache=True)
 def _light_sums(
     queries: np.ndarray, dirs: np.ndarray, energy: np.ndarray, kind: int, param: float
-) -> np.ndarray:  # pragma: no cover - compiled
-    """``sum_k w(q . d_k) E_k`` per query, skipping the lights behind the lobe."""
-    out = np.zeros((queries.shape[0], 3))
-    for q in numba.prange(queries.shape[0]):
-        r = 0.0
-        g = 0.0
-        b = 0.0
-        for k in range(dirs.shape[0]):
-            c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
-            if c <= 0.0:
-                continue
-            w = lobe_weight(kind, param, c)
-            r += w * energy[k, 0]
-            g += w * energy[k, 1]
-            b += w * energy[k, 2]
-        out[q, 0] = r
-        out[q, 1] = g
-        out[q, 2] = b
+) -> np.ndarray:
+    """``sum_k w(q . d_k) E_k`` per query ``[Q, 3]``, skipping the lights behind the lobe."""
+    out = np.empty((queries.shape[0], 3))
+    native.load("diffuse").light_sums(queries, dirs, energy, int(kind), float(param), out)
     return out
 
 
@@ -443,7 +344,6 @@ def lights_term(lights: Lights, dirs: np.ndarray, lobe: Lobe) -> np.ndarray:
     return np.asarray((sums / lobe.integral).reshape(d.shape))
 
 
-@numba.njit(parallel=True, cache=True)
 def _point_ratio(
     queries: np.ndarray,
     dirs: np.ndarray,
@@ -451,27 +351,10 @@ def _point_ratio(
     omega: np.ndarray,
     kind: int,
     param: float,
-) -> np.ndarray:  # pragma: no cover - compiled
+) -> np.ndarray:
     """``sum w v Omega / sum w Omega`` per query over points (the normalised brute force)."""
     out = np.zeros((queries.shape[0], 3))
-    for q in numba.prange(queries.shape[0]):
-        r = 0.0
-        g = 0.0
-        b = 0.0
-        n = 0.0
-        for k in range(dirs.shape[0]):
-            c = queries[q, 0] * dirs[k, 0] + queries[q, 1] * dirs[k, 1] + queries[q, 2] * dirs[k, 2]
-            if c <= 0.0:
-                continue
-            w = lobe_weight(kind, param, c) * omega[k]
-            r += w * values[k, 0]
-            g += w * values[k, 1]
-            b += w * values[k, 2]
-            n += w
-        if n > 0.0:
-            out[q, 0] = r / n
-            out[q, 1] = g / n
-            out[q, 2] = b / n
+    native.load("diffuse").point_ratio(queries, dirs, values, omega, int(kind), float(param), out)
     return out
 
 

@@ -21,7 +21,7 @@ cube layouts from :mod:`satbake.projections` (exact corner formula).  Disc maps 
 ball) are resampled once to an equirect grid of twice their angular resolution by ``Probe.lookup``
 (documented approximation: bilinear, not their own texels).
 
-The sums run in numba (``prange`` over queries, float64 throughout, one fixed summation order per
+The sums run compiled (parallel over queries, float64 throughout, one fixed summation order per
 query, so results are deterministic for any thread count).  Cost: ``queries x texels`` kernel
 evaluations, about 1 ns each per core: 1000 queries over a 1024 x 512 probe take ~0.3 s on 2 cores.
 """
@@ -32,9 +32,9 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import paraboloid as pb
 from satbake import projections as proj
 
@@ -50,7 +50,7 @@ __all__ = [
     "source_texels",
 ]
 
-# Lobe kinds understood by the numba kernel (weights per unit solid angle, unnormalised).
+# Lobe kinds understood by the compiled kernels (weights per unit solid angle, unnormalised).
 KIND_GGX = 0  # D_GGX(h; alpha) max(c, 0) with n.h = sqrt((1 + c) / 2)   (param = alpha)
 KIND_PHONG = 1  # max(c, 0)^n                                              (param = n)
 KIND_COSINE = 2  # max(c, 0): irradiance (numerator only)
@@ -145,53 +145,14 @@ def source_texels(probe: Any) -> SourceTexels:
     return SourceTexels(np.ascontiguousarray(dirs @ world.T), omega, radiance)
 
 
-@numba.njit(cache=True, inline="always")
 def lobe_weight(kind: int, param: float, c: float) -> float:
-    """Unnormalised lobe weight per unit solid angle at cos(angle to the lobe axis) ``c``."""
-    if c <= 0.0:
-        return 0.0
-    if kind == KIND_GGX:
-        a2 = param * param
-        den = 0.5 * (1.0 + c) * (a2 - 1.0) + 1.0
-        return c / (den * den)
-    if kind == KIND_PHONG:
-        return c**param
-    return c
+    """Unnormalised lobe weight per unit solid angle at cos(angle to the lobe axis) ``c``.
 
+    The compiled kernels' own definition (``native/lobes.hpp``), one value at a time::
 
-@numba.njit(parallel=True, cache=True)
-def _lobe_sums(
-    queries: np.ndarray,
-    dirs: np.ndarray,
-    omega_radiance: np.ndarray,
-    omega: np.ndarray,
-    kind: int,
-    param: float,
-) -> np.ndarray:  # pragma: no cover - compiled
-    """Per query: ``[sum w L Omega (3 channels), sum w Omega]`` in float64."""
-    q_count = queries.shape[0]
-    t_count = dirs.shape[0]
-    out = np.zeros((q_count, 4))
-    for q in numba.prange(q_count):
-        qx, qy, qz = queries[q, 0], queries[q, 1], queries[q, 2]
-        r = 0.0
-        g = 0.0
-        b = 0.0
-        n = 0.0
-        for t in range(t_count):
-            c = qx * dirs[t, 0] + qy * dirs[t, 1] + qz * dirs[t, 2]
-            if c <= 0.0:
-                continue
-            w = lobe_weight(kind, param, c)
-            r += w * omega_radiance[t, 0]
-            g += w * omega_radiance[t, 1]
-            b += w * omega_radiance[t, 2]
-            n += w * omega[t]
-        out[q, 0] = r
-        out[q, 1] = g
-        out[q, 2] = b
-        out[q, 3] = n
-    return out
+        0 if c <= 0;  GGX: c / (0.5 (1 + c) (alpha^2 - 1) + 1)^2;  Phong: c^n;  cosine: c
+    """
+    return float(native.load("groundtruth").lobe_weight(int(kind), float(param), float(c)))
 
 
 def _sums(source: SourceTexels, queries: np.ndarray, kind: int, param: float) -> np.ndarray:
@@ -201,9 +162,10 @@ def _sums(source: SourceTexels, queries: np.ndarray, kind: int, param: float) ->
     dirs = np.ascontiguousarray(source.dirs)
     omega = np.ascontiguousarray(source.solid_angle)
     out = np.empty((q.shape[0], 4))
+    lobe_sums = native.load("groundtruth").lobe_sums
     for start in range(0, q.shape[0], _QUERY_CHUNK):
         sl = slice(start, start + _QUERY_CHUNK)
-        out[sl] = _lobe_sums(q[sl], dirs, weighted, omega, kind, float(param))
+        lobe_sums(q[sl], dirs, weighted, omega, int(kind), float(param), out[sl])
     return out
 
 

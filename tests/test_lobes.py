@@ -32,8 +32,8 @@ def test_weight_is_the_ground_truths_weight(rng):
     """satbake.groundtruth and the lobes must describe the same function (one definition)."""
     c = rng.uniform(-1, 1, 200)
     for lobe in (Lobe("ggx", 0.3), Lobe("phong", 0.5), Lobe("cosine", 1.0)):
-        numba_w = np.array([gt.lobe_weight(lobe.kind_code, lobe.parameter, float(x)) for x in c])
-        assert np.allclose(numba_w, lobe.weight(c), rtol=1e-13, atol=0)
+        kernel_w = np.array([gt.lobe_weight(lobe.kind_code, lobe.parameter, float(x)) for x in c])
+        assert np.allclose(kernel_w, lobe.weight(c), rtol=1e-13, atol=0)
 
 
 def test_ggx_weight_is_d_times_cos():
