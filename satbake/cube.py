@@ -20,9 +20,9 @@ import math
 from functools import lru_cache
 from typing import Any
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import projections as proj
 
 __all__ = ["CUBE_FACES", "CUBE_FACE_NAMES", "cube_directions", "cube_size", "from_dual_paraboloid"]
@@ -52,30 +52,14 @@ def texel_directions(size: int) -> np.ndarray:
     """Texel-centre directions ``[6, S, S, 3]`` (cached per size; read-only).
 
     :func:`projections.cube_to_dir`'s arithmetic at the texel centres, in one compiled pass (the
-    same values to the bit; numpy's temporaries made a 256-texel cube take 25 ms, now 1 ms).
+    same values to the bit: sums left to right, then one division; numpy's temporaries made a
+    256-texel cube take 25 ms, now 1 ms).
     """
     dirs = np.empty((6, size, size, 3))
-    _texel_directions_kernel(np.ascontiguousarray(proj._CUBE_BASIS, dtype=np.float64), dirs)
+    basis = np.ascontiguousarray(proj._CUBE_BASIS, dtype=np.float64)
+    native.load("cube").texel_directions(basis, dirs)
     dirs.flags.writeable = False
     return dirs
-
-
-@numba.njit(cache=True)
-def _texel_directions_kernel(basis: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
-    """``out[f, j, i] = normalise(major + sc s + tc t)``, ``sc = 2 (i + 1/2) / S - 1`` (``tc``
-    from j): cube_to_dir's operations in its order (sums left to right, then one division)."""
-    size = out.shape[1]
-    v = np.empty(3)
-    for f in range(6):
-        for j in range(size):
-            tc = 2.0 * (j + 0.5) / size - 1.0
-            for i in range(size):
-                sc = 2.0 * (i + 0.5) / size - 1.0
-                for c in range(3):
-                    v[c] = basis[f, 0, c] + sc * basis[f, 1, c] + tc * basis[f, 2, c]
-                norm = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-                for c in range(3):
-                    out[f, j, i, c] = v[c] / norm
 
 
 @lru_cache(maxsize=1)
@@ -94,65 +78,20 @@ def gl_basis() -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, inline="always")
-def texel_sample(
-    basis: np.ndarray, f: int, i: int, j: int, a: int, b: int, sub: int, size: int
-) -> tuple[float, float, float, float]:  # pragma: no cover - compiled
-    """Sub-sample (a, b) of ``sub x sub`` in texel (i, j) of GL face ``f``: the unit direction
-    and its weight, the solid angle per unit face area ``(1 + sc^2 + tc^2)^(-3/2)``."""
-    tc = 2.0 * (j + (b + 0.5) / sub) / size - 1.0
-    sc = 2.0 * (i + (a + 0.5) / sub) / size - 1.0
-    x = basis[f, 0, 0] + sc * basis[f, 1, 0] + tc * basis[f, 2, 0]
-    y = basis[f, 0, 1] + sc * basis[f, 1, 1] + tc * basis[f, 2, 1]
-    z = basis[f, 0, 2] + sc * basis[f, 1, 2] + tc * basis[f, 2, 2]
-    norm = math.sqrt(x * x + y * y + z * z)
-    return x / norm, y / norm, z / norm, 1.0 / (norm * norm * norm)
-
-
-@numba.njit(parallel=True, cache=True)
-def _resample(
-    faces: np.ndarray, padding: int, size: int, sub: int, basis: np.ndarray, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    m = faces.shape[1]
-    n = m - 2 * padding
-    channels = faces.shape[3]
-    for row in numba.prange(6 * size):
-        f = row // size
-        j = row % size
-        for i in range(size):
-            acc = np.zeros(channels)
-            total = 0.0
-            for oy in range(sub):
-                for ox in range(sub):
-                    x, y, z, weight = texel_sample(basis, f, i, j, ox, oy, sub, size)
-                    g = 0 if y >= 0.0 else 1
-                    den = 1.0 + abs(y)
-                    px = min(max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
-                    py = min(max((z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0)
-                    x0 = min(int(np.floor(px)), m - 2)
-                    y0 = min(int(np.floor(py)), m - 2)
-                    fx = px - x0
-                    fy = py - y0
-                    for c in range(channels):
-                        top = faces[g, y0, x0, c] * (1.0 - fx) + faces[g, y0, x0 + 1, c] * fx
-                        bot = (
-                            faces[g, y0 + 1, x0, c] * (1.0 - fx) + faces[g, y0 + 1, x0 + 1, c] * fx
-                        )
-                        acc[c] += weight * (top * (1.0 - fy) + bot * fy)
-                    total += weight
-            for c in range(channels):
-                out[f, j, i, c] = acc[c] / total
-
-
 def from_dual_paraboloid(faces: np.ndarray, padding: int, size: int, sub: int = 1) -> np.ndarray:
     """Cube faces ``[6, S, S, C]`` float32 from dual-paraboloid images ``[2, M, M, C]``.
 
     Each texel averages ``sub x sub`` stratified sub-samples weighted by the cube's solid angle
-    per unit area ``(1 + sc^2 + tc^2)^(-3/2)``, each a bilinear read by direction.
+    per unit area ``(1 + sc^2 + tc^2)^(-3/2)``, each a bilinear read by direction (one compiled
+    pass, rows in parallel): front face for ``y >= 0``, at pixel
+    ``((x / (1 + |y|) + 1) N / 2 - 1/2 + padding, (z / (1 + |y|) + 1) N / 2 - 1/2 + padding)``
+    clamped to the face, ``N = M - 2 padding``.
     """
     data = np.ascontiguousarray(faces, dtype=np.float64)
     out = np.empty((6, size, size, data.shape[-1]))
-    _resample(data, int(padding), int(size), int(sub), gl_basis(), out)
+    native.load("cube").from_dual_paraboloid(
+        data, int(padding), int(size), int(sub), gl_basis(), out
+    )
     return np.ascontiguousarray(out, dtype=np.float32)
 
 

@@ -1,4 +1,4 @@
-"""Compiled (numba) footprint resampling of equirect and cube probes into paraboloid / cube texels.
+"""Compiled footprint resampling of equirect and cube probes into paraboloid / cube texels.
 
 The numpy path (:func:`satbake.paraboloid.to_dual_paraboloid`, :func:`satbake.cube.from_source`
 over :meth:`satbake.probe.Probe.lookup`) builds direction arrays for every sub-sample and reads
@@ -17,12 +17,12 @@ tests compare the two paths):
   y clamps); cube sources by the major axis (GL face, ``satbake.projections.dir_to_cube``) on
   faces padded by one texel from their neighbours (clamped at the padded edge).
 
-Rows run in parallel (``prange``); compiled once, cached on disk beside this module.
+Rows run in parallel; the kernels are compiled ahead of time (``native/resample.cpp``).
 
 **Plans.**  Where a bake reads the source depends only on the geometry (projection, rotation /
 mirror, output size, padding, sub-samples), not on the pixels, nor on the source's size: the
 reader finds a sub-sample's source face and its position ``(u, v)`` as fractions of that face
-first, and only then its pixel coordinates (``_pixel_xy``, linear in the source size).  The first
+first, and only then its pixel coordinates (linear in the source size).  The first
 resampling of a geometry records, per sub-sample, the face, ``(u, v)`` and weight (28 bytes); a
 later probe of the same geometry in the same process (batch workers, the watch daemon), of any
 size, replays them with only the bilinear reads, in the same order and the same arithmetic, so the
@@ -36,16 +36,15 @@ replayed 0.025 s.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections import OrderedDict
 from typing import Any, TypeGuard
 
-import numba
 import numpy as np
 
+from satbake import native
 from satbake import projections as proj
-from satbake.cube import gl_basis, texel_sample
+from satbake.cube import gl_basis
 from satbake.paraboloid import coordinates
 from satbake.plans import plan_cache_bytes
 from satbake.probe import CUBE_PROJECTIONS, Probe, _pad_cube
@@ -165,151 +164,53 @@ def clear_plans() -> None:
         _plans.clear()
 
 
-@numba.njit(cache=True, inline="always")
-def _source_uv(kind, axes, rot, dx, dy, dz):
-    """(face, u, v): where a world direction (unit length) reads the source, as fractions of the
-    source face (independent of its size, so a plan serves every size; see module doc)."""
-    sx = rot[0, 0] * dx + rot[0, 1] * dy + rot[0, 2] * dz
-    sy = rot[1, 0] * dx + rot[1, 1] * dy + rot[1, 2] * dz
-    sz = rot[2, 0] * dx + rot[2, 1] * dy + rot[2, 2] * dz
-    if kind == EQUIRECT:
-        f = 0
-        # Unit length, so this is Probe.lookup's atan2(|(x, z)|, y) at 2/3 of the cost; acos's
-        # error, 1e-16 / sin(theta) rad, stays below 1e-13 rad outside the clamped polar half rows.
-        u = math.atan2(sx, -sz) / (2.0 * math.pi) + 0.5
-        v = math.acos(min(1.0, max(-1.0, sy))) / math.pi
-    else:  # the first major axis, as numpy's argmax
-        ax, ay, az = abs(sx), abs(sy), abs(sz)
-        axis = 0 if (ax >= ay and ax >= az) else (1 if ay >= az else 2)
-        d = (sx, sy, sz)
-        major = d[axis]
-        f = 2 * axis + (1 if major < 0.0 else 0)
-        u = 0.5 * (axes[f, 1] * d[int(axes[f, 0])] / abs(major) + 1.0)
-        v = 0.5 * (axes[f, 3] * d[int(axes[f, 2])] / abs(major) + 1.0)
-    return f, u, v
+def _dp_kernel(
+    kind: int,
+    table: np.ndarray,
+    axes: np.ndarray,
+    rot: np.ndarray,
+    coords: np.ndarray,
+    texel: float,
+    k: int,
+    out: np.ndarray,
+    plan_f: np.ndarray,
+    plan_uv: np.ndarray,
+    plan_w: np.ndarray,
+) -> None:
+    """Fill the dual-paraboloid faces ``out``, recording the plan unless its arrays are empty."""
+    native.load("resample").dual_paraboloid(
+        kind, table, axes, rot, coords, texel, k, out, plan_f, plan_uv, plan_w
+    )
 
 
-@numba.njit(cache=True, inline="always")
-def _pixel_xy(kind, table, u, v):
-    """Pixel coordinates (texel centres at integers) of face fractions (u, v) in ``table``:
-    equirect ``(W u - 1/2, H v - 1/2)``; padded cube faces ``(S u + 1/2, S v + 1/2)``, S = W - 2."""
-    height, width = table.shape[1], table.shape[2]
-    if kind == EQUIRECT:
-        return width * u - 0.5, height * v - 0.5
-    size = width - 2
-    return size * u + 0.5, size * v + 0.5
+def _cube_kernel(
+    kind: int,
+    table: np.ndarray,
+    axes: np.ndarray,
+    rot: np.ndarray,
+    basis: np.ndarray,
+    size: int,
+    k: int,
+    out: np.ndarray,
+    plan_f: np.ndarray,
+    plan_uv: np.ndarray,
+    plan_w: np.ndarray,
+) -> None:
+    """Fill the cube faces ``out``, recording the plan unless its arrays are empty."""
+    native.load("resample").cube(
+        kind, table, axes, rot, basis, size, k, out, plan_f, plan_uv, plan_w
+    )
 
 
-@numba.njit(cache=True, inline="always")
-def _bilinear_add(kind, table, f, x, y, acc, weight):
-    """acc += weight * the bilinear read of source face f at (x, y) (see module doc)."""
-    height, width = table.shape[1], table.shape[2]
-    x0f = math.floor(x)
-    y0f = math.floor(y)
-    fx = x - x0f
-    fy = y - y0f
-    x0 = int(x0f)
-    if kind == EQUIRECT:  # azimuth wraps; u in [0, 1] puts x0 in [-1, W - 1]: no division
-        if x0 < 0:
-            x0 += width
-        if x0 < 0 or x0 >= width:  # (not reached from _source_uv's u; kept for any input)
-            x0 = x0 % width
-        x1 = x0 + 1
-        if x1 == width:
-            x1 = 0
-    else:
-        x1 = min(max(x0 + 1, 0), width - 1)
-        x0 = min(max(x0, 0), width - 1)
-    y0 = int(y0f)
-    y1 = min(max(y0 + 1, 0), height - 1)
-    y0 = min(max(y0, 0), height - 1)
-    w00 = (1.0 - fx) * (1.0 - fy) * weight
-    w01 = fx * (1.0 - fy) * weight
-    w10 = (1.0 - fx) * fy * weight
-    w11 = fx * fy * weight
-    for ch in range(3):
-        acc[ch] += (
-            table[f, y0, x0, ch] * w00
-            + table[f, y0, x1, ch] * w01
-            + table[f, y1, x0, ch] * w10
-            + table[f, y1, x1, ch] * w11
-        )
-
-
-@numba.njit(cache=True, inline="always")
-def _sample(kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w):
-    """Read one sub-sample into ``acc``; record it as sample n when the plan arrays are given."""
-    f, u, v = _source_uv(kind, axes, rot, dx, dy, dz)
-    x, y = _pixel_xy(kind, table, u, v)
-    _bilinear_add(kind, table, f, x, y, acc, weight)
-    if plan_w.size:
-        plan_f[n] = f
-        plan_uv[n, 0] = u
-        plan_uv[n, 1] = v
-        plan_w[n] = weight
-
-
-@numba.njit(parallel=True, cache=True)
-def _dp_kernel(kind, table, axes, rot, coords, texel, k, out, plan_f, plan_uv, plan_w):
-    m = coords.size
-    for row in numba.prange(2 * m):
-        face = row // m
-        j = row - face * m
-        sign = 1.0 if face == 0 else -1.0
-        acc = np.zeros(3)
-        for i in range(m):
-            acc[:] = 0.0
-            total = 0.0
-            n = (row * m + i) * k * k
-            for b in range(k):
-                t = coords[j] + ((b + 0.5) / k - 0.5) * texel
-                for a in range(k):
-                    s = coords[i] + ((a + 0.5) / k - 0.5) * texel
-                    r2 = s * s + t * t
-                    inv = 1.0 / (1.0 + r2)
-                    weight = 4.0 * inv * inv
-                    dx, dy, dz = 2.0 * s * inv, sign * (1.0 - r2) * inv, 2.0 * t * inv
-                    _sample(
-                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w
-                    )
-                    total += weight
-                    n += 1
-            for ch in range(3):
-                out[face, j, i, ch] = acc[ch] / total
-
-
-@numba.njit(parallel=True, cache=True)
-def _cube_kernel(kind, table, axes, rot, basis, size, k, out, plan_f, plan_uv, plan_w):
-    for row in numba.prange(6 * size):
-        face = row // size
-        j = row - face * size
-        acc = np.zeros(3)
-        for i in range(size):
-            acc[:] = 0.0
-            total = 0.0
-            n = (row * size + i) * k * k
-            for b in range(k):
-                for a in range(k):
-                    dx, dy, dz, weight = texel_sample(basis, face, i, j, a, b, k, size)
-                    _sample(
-                        kind, table, axes, rot, dx, dy, dz, acc, weight, n, plan_f, plan_uv, plan_w
-                    )
-                    total += weight
-                    n += 1
-            for ch in range(3):
-                out[face, j, i, ch] = acc[ch] / total
-
-
-@numba.njit(parallel=True, cache=True)
-def _apply_kernel(kind, table, plan_f, plan_uv, plan_w, k2, out):
-    """``out[texel]``: the plan's ``k2`` recorded sub-samples per texel, read and weighted in
-    the order the kernels above read them (so the result is bit-identical)."""
-    for texel in numba.prange(out.shape[0]):
-        acc = np.zeros(3)
-        total = 0.0
-        for n in range(texel * k2, (texel + 1) * k2):
-            x, y = _pixel_xy(kind, table, plan_uv[n, 0], plan_uv[n, 1])
-            _bilinear_add(kind, table, plan_f[n], x, y, acc, plan_w[n])
-            total += plan_w[n]
-        for ch in range(3):
-            out[texel, ch] = acc[ch] / total
+def _apply_kernel(
+    kind: int,
+    table: np.ndarray,
+    plan_f: np.ndarray,
+    plan_uv: np.ndarray,
+    plan_w: np.ndarray,
+    k2: int,
+    out: np.ndarray,
+) -> None:
+    """``out[texel]`` (``[T, 3]``): the plan's ``k2`` recorded sub-samples per texel, read and
+    weighted in the order the kernels above read them (so the result is bit-identical)."""
+    native.load("resample").apply_plan(kind, table, plan_f, plan_uv, plan_w, k2, out)
