@@ -15,7 +15,7 @@
   term allows flush-to-zero of subnormal partial sums on GPUs (<= 2^-126 per rounding, Q =
   ``(C_x C_y)^n 1`` terms per entry).
 
-Backends: cpu-reference, cpu-fast (numba), gl-scan, gl-rd (paper only), cl; plus the code paths
+Backends: cpu-reference, cpu-fast (compiled), gl-scan, gl-rd (paper only), cl; plus the code paths
 a software device would not take by default (gl "gpu" profile with chunked column scans and
 banded SSBO ranges, cl "gpu" profile) on small sizes.  Sizes 64 and 512 run every input, order
 and encoding with 3 channels; 2048 runs one channel, two cases per backend: wrap order 3 on the

@@ -246,17 +246,18 @@ def test_json_summary_is_the_only_stdout(tmp_path, capsys, jobs):
 
 
 def test_the_batch_parent_spawns_its_workers_before_any_heavy_import(tmp_path):
-    """The parent of a batch parses, plans and spawns without numpy, numba or the image libraries
-    (each worker imports them itself; in the parent they only delayed the workers by ~0.25 s):
-    a real `satbake bake --jobs 2` records what it had imported at its first submit."""
+    """The parent of a batch parses, plans and spawns without numpy, the compiled kernels or the
+    image libraries (each worker imports them itself; in the parent they only delayed the
+    workers by ~0.25 s): a real `satbake bake --jobs 2` records what it had imported at its
+    first submit."""
     probes = [_probe(tmp_path / f"p{i}.exr", 1.0 + i) for i in range(2)]
     record = tmp_path / "imported.json"
     script = f"""
 import concurrent.futures, json, sys
 original = concurrent.futures.ProcessPoolExecutor.submit
 def submit(self, *args, **kwargs):
-    heavy = ("numpy", "numba", "OpenImageIO", "PyOpenColorIO", "OpenEXR")
-    seen = sorted({{m.split(".")[0] for m in sys.modules}} & set(heavy))
+    heavy = ("numpy", "satbake.native", "OpenImageIO", "PyOpenColorIO", "OpenEXR")
+    seen = sorted(h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules))
     with open({str(record)!r}, "w") as out:
         json.dump(seen, out)
     concurrent.futures.ProcessPoolExecutor.submit = original

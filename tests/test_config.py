@@ -164,7 +164,7 @@ def test_cli_reads_the_config_of_the_working_directory(tmp_path, monkeypatch, ca
 
 def test_light_names_repeat_their_owners():
     """satbake.settings / satbake.config keep copies of names the CLI needs without importing
-    numpy or numba (tests/test_batch.py); each must equal its owner's."""
+    numpy or the compiled kernels (tests/test_batch.py); each must equal its owner's."""
     from satbake import backends, cache, config, paraboloid, probe, sat, settings
 
     assert settings.ENCODINGS == sat.ENCODINGS and settings.ORDERS == sat.ORDERS

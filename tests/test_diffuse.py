@@ -66,7 +66,7 @@ def test_sh_basis_is_orthonormal():
     assert np.max(np.abs(gram - np.eye(y.shape[1]))) < 1e-4
 
 
-def test_numba_sh_kernels_agree_with_the_basis(rng):
+def test_compiled_sh_kernels_agree_with_the_basis(rng):
     """Projection, evaluation and the paired-face evaluation are the same basis (1e-12)."""
     d = _unit(rng, 2000)
     values, weights = rng.random((2000, 3)), rng.random(2000)
