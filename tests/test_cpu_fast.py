@@ -25,8 +25,6 @@ from satbake.backends.cpu import CPUBackend
 from satbake.sat import U32, U64, EncodingPlan, gamma, plan_encoding, reference_table
 from tests import images
 
-pytestmark = pytest.mark.skipif(not cpu_fast.AVAILABLE, reason="numba is not installed")
-
 SEED = 20261214
 
 INPUTS = {
@@ -88,7 +86,7 @@ def test_fused_and_banded_builds_match_the_reference(
 ) -> None:
     image = INPUTS[kind](size, channels)
     plans = plans_of(image, encoding)
-    separate = {}
+    separate: dict[tuple[int, int], np.ndarray] = {}
     for threads in (1, 2, 3):
         fused = cpu_fast.build_many(image, plans, threads)
         for plan, table in zip(plans, fused, strict=True):
@@ -99,6 +97,35 @@ def test_fused_and_banded_builds_match_the_reference(
             assert np.array_equal(one, table), f"{what}: fused != separate build"
             separate.setdefault(key, one)
             assert np.array_equal(separate[key], table), f"{what}: depends on the thread count"
+
+
+@pytest.mark.parametrize(("size", "channels"), [(37, 3), (20, 4), (9, 2), (16, 1)])
+def test_fine_steps_and_unaligned_storage_match_the_reference(size: int, channels: int) -> None:
+    """Quantised values up to 2^62 (the kernels' exact float64 conversions: below 2^51, below
+    2^63, and bands that need both), tables in storage that is not 16-byte aligned (the kernels'
+    scalar streaming stores)."""
+    rng = np.random.default_rng(SEED + size)
+    image = rng.uniform(-4e3, 4e3, (size, size, channels)).astype(np.float32)
+    image[size // 2] *= 2.0**9  # one row 2^9 times larger: strips of both kinds in one band
+    base = plan_encoding(image, 1, "wrap")
+    plans = [
+        dataclasses.replace(base, order=order, bits=bits, step=np.full(channels, step))
+        for step in (2.0**-8, 2.0**-30, 2.0**-41)
+        for bits in (64, 128)
+        for order in (1, 2, 3)
+    ]
+    plans += [plan_encoding(image, order, "paper") for order in (1, 2, 3)]
+    for shift in (0, 1):
+        outs = []
+        for plan in plans:
+            storage = cpu_fast.empty_table(image, plan)
+            words = np.empty(storage.size + 1, dtype=storage.dtype)[shift:][: storage.size]
+            outs.append(words.reshape(storage.shape))
+        for threads in (1, 2):
+            cpu_fast.build_many_into(image, plans, outs, threads)
+            for plan, out in zip(plans, outs, strict=True):
+                what = f"{plan.encoding}{plan.bits} o{plan.order} step {plan.step} shift {shift}"
+                check(image, plan, cpu_fast.as_reference_layout(out, plan), what)
 
 
 def test_groups_fuse_only_shared_transforms() -> None:

@@ -2,7 +2,7 @@
 
 Two implementations, chosen by ``CPUBackend(impl=...)`` or ``$SATBAKE_CPU_IMPL``:
 
-``fast``       (default when numba imports) the compiled streaming sweep of
+``fast``       (default) the compiled streaming sweep of
                :mod:`satbake.backends.cpu_fast` for ``paper`` and ``wrap`` with 1-4 channels
                (row bands on ``threads`` cores; :meth:`CPUBackend.build_many` builds the
                orders that share an input transform in one sweep); anything else still goes
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from satbake.backends import cpu_fast
-from satbake.errors import BackendUnavailable, SettingsError
+from satbake.errors import SettingsError
 from satbake.sat import ENCODINGS, EncodingPlan, SatTable, reference_table
 
 IMPLS = ("auto", "fast", "reference")
@@ -52,9 +52,7 @@ class CPUBackend:
         impl = impl or os.environ.get("SATBAKE_CPU_IMPL") or "auto"
         if impl not in IMPLS:
             raise SettingsError(f"unknown cpu impl {impl!r}; expected one of {IMPLS}")
-        if impl == "fast" and not cpu_fast.AVAILABLE:
-            raise BackendUnavailable("the fast cpu path needs numba, which is not installed")
-        self.impl = "reference" if impl == "reference" or not cpu_fast.AVAILABLE else "fast"
+        self.impl = "reference" if impl == "reference" else "fast"
         if threads is not None and threads < 1:
             raise SettingsError(f"cpu threads must be >= 1, not {threads}")
         try:
@@ -65,9 +63,7 @@ class CPUBackend:
     def device(self, impl: str | None = None) -> str:
         """What builds the tables; ``impl`` names the path one table actually took."""
         if (impl or self.impl) == "fast":
-            import numba
-
-            what = f"numba {numba.__version__} streaming sweep"
+            what = "compiled streaming sweep"
             used = (
                 f"{self.threads} thread(s)"
                 if self.threads is not None
