@@ -181,7 +181,7 @@ def _bake(
 
     size, padding, max_width = face_layout(probe, config)
     work_size = size
-    if "chain" in config.outputs:  # (satbake.chain imports numba: only when it is used)
+    if "chain" in config.outputs:  # (satbake.chain loads its kernels: only when it is used)
         from satbake.chain import working_face_size
 
         work_size = working_face_size(config, size)

@@ -16,9 +16,10 @@ from typing import Any
 
 from satbake.errors import SettingsError
 
-# The names the CLI and the validation below need, kept here so that building the command line (the
-# batch parent, before it spawns its workers) imports neither numpy nor numba; PROJECTIONS is
-# satbake.probe's own, the others repeat their owner's tuple (tests compare them).
+# The names the CLI and the validation below need, kept here so that building the command line
+# (the batch parent, before it spawns its workers) imports neither numpy nor the compiled
+# kernels; PROJECTIONS is satbake.probe's own, the others repeat their owner's tuple (tests
+# compare them).
 ENCODINGS = ("float64", "paper", "wrap")  # satbake.sat.ENCODINGS
 ORDERS = (1, 2, 3)  # satbake.sat.ORDERS
 PROJECTIONS = (  # what satbake.probe reads (it imports this tuple)

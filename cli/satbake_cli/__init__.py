@@ -75,8 +75,8 @@ def entry() -> NoReturn:
 
     When no worker process was ever started, the process leaves with ``os._exit`` once stdout,
     stderr and the log handlers are flushed: every file was closed and renamed into place
-    before :func:`main` returned, and the interpreter's finalisation (unloading numba's
-    compiled code, OpenEXR, OpenColorIO, numpy: 0.1-0.2 s here) would only add to a cold
+    before :func:`main` returned, and the interpreter's finalisation (unloading OpenEXR,
+    OpenColorIO, numpy and the compiled kernels: about 0.1 s here) would only add to a cold
     bake's wall time.  With worker processes it exits normally, so multiprocessing's own
     clean-up runs.  numpy's transparent-huge-page requests are off in this process unless
     ``NUMPY_MADVISE_HUGEPAGE`` is set (:data:`satbake.batch.HUGEPAGE_VARIABLE`; numpy reads it
