@@ -22,6 +22,12 @@ path = pathlib.Path(satbake.__file__).resolve()
 assert "site-packages" in str(path) and ".venv" not in str(path), f"satbake imported from {path}"
 print("wheel: satbake from", path.parent)
 PY
+# A read-only install, as in a shared image or a cluster's software tree: satbake must run from
+# it and write nothing inside it (bench/first_run.py measures the same with empty caches).
+package=$(ls -d "$work"/venv/lib/python*/site-packages/satbake)
+chmod -R a-w "$package"
+trap 'chmod -R u+w "$work"; rm -rf "$work"' EXIT
+find "$package" | sort > "$work/before.txt"
 probe="$OLDPWD/examples/probes/courtyard.exr"
 for backend in gl cl; do  # each backend compiles its kernels from the wheel's satbake/_src
   "$work/venv/bin/satbake" bake "$probe" -o "$work/out-$backend" --face-size 64 --orders 1,2,3 \
@@ -29,3 +35,11 @@ for backend in gl cl; do  # each backend compiles its kernels from the wheel's s
   grep -q "\"name\": \"$backend\"" "$work/out-$backend/courtyard/manifest.json"
   echo "wheel: bake on the $backend backend from the installed wheel OK"
 done
+"$work/venv/bin/satbake" bake "$probe" -o "$work/out-default" --no-cache -q  # default settings
+find "$package" | sort > "$work/after.txt"
+if ! cmp -s "$work/before.txt" "$work/after.txt"; then
+  echo "wheel: the bakes wrote into the read-only install:" >&2
+  diff "$work/before.txt" "$work/after.txt" >&2 || true
+  exit 1
+fi
+echo "wheel: baked from a read-only install, nothing written inside it"
