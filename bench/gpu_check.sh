@@ -5,11 +5,14 @@
 #
 # 1. Prepare, once, on a machine with network access, in the repository root:
 #        bash bench/gpu_check.sh --prepare
-#    downloads the Python wheels the GPU image lacks into .whl/ (cp312, manylinux x86_64) and the
+#    downloads the Python wheels the GPU image lacks into .whl/ (cp312, manylinux x86_64), builds
+#    satbake's own cp312 wheel there (its compiled kernels; needs a python3.12 here, or
+#    PY312=/path/to/python3.12), and the
 #    GL/EGL loader packages into .gl/ (Debian amd64), and ignores both in .git/info/exclude.
 # 2. Run on the GPU machine (device tool): command `bash bench/gpu_check.sh`, carry [".whl", ".gl"],
 #    timeout_s 400 (GPU_CHECK_SIZES=256 bash bench/gpu_check.sh is a quick local smoke run).
-#    The image's python3 (3.12, with numpy, numba, pytest, hypothesis) is used.
+#    The image's python3 (3.12, with numpy, pytest, hypothesis) is used; satbake comes from the
+#    wheel in .whl/, ahead of the checkout on PYTHONPATH.
 #
 # What it does there: unpacks .gl/*.deb into / (libEGL, libGL, libglvnd), points glvnd at NVIDIA's
 # EGL vendor file, installs .whl/*.whl into /tmp/site, registers NVIDIA's OpenCL ICD
@@ -34,6 +37,16 @@ if [ "${1:-}" = "--prepare" ]; then
     --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
     --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
     --platform manylinux1_x86_64 -d .whl "${WHEELS[@]}"
+  # satbake itself for the image's CPython 3.12: its compiled kernels, built with the locked
+  # build tools (requirements/user.txt) by this machine's python3.12.
+  build=$(mktemp -d)
+  awk '/^(scikit-build-core|nanobind|cmake|ninja|packaging|pathspec)==/{keep=1} /^[a-z]/ && !/^(scikit-build-core|nanobind|cmake|ninja|packaging|pathspec)==/{keep=0} keep' \
+    requirements/user.txt > "$build/build-tools.txt"
+  "${PY312:-python3.12}" -m venv "$build/venv"
+  "$build/venv/bin/pip" install -q --require-hashes --no-deps -r "$build/build-tools.txt"
+  rm -f .whl/satbake-*.whl
+  "$build/venv/bin/pip" wheel -q --no-deps --no-build-isolation -w .whl .
+  rm -rf "$build"
   o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
   # shellcheck disable=SC2086
   apt-get $o update -qq && (cd .gl && apt-get $o download "${DEBS[@]}")
