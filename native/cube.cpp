@@ -2,6 +2,7 @@
 // faces (satbake.cube).
 #include "common.hpp"
 #include "cube_sample.hpp"
+#include "paraboloid.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -46,7 +47,6 @@ SATBAKE_HOT void from_dual_paraboloid_rows(const double* faces, i64 m, i64 any_c
                                            i64 padding, i64 size, i64 sub, const double* basis,
                                            double* out, double* acc, i64 row_begin, i64 row_end) {
   const i64 channels = kChannels > 0 ? kChannels : any_channels;
-  const i64 n = m - 2 * padding;
   for (i64 row = row_begin; row < row_end; ++row) {
     const int f = static_cast<int>(row / size);
     const i64 j = row % size;
@@ -56,25 +56,8 @@ SATBAKE_HOT void from_dual_paraboloid_rows(const double* faces, i64 m, i64 any_c
       for (i64 oy = 0; oy < sub; ++oy) {
         for (i64 ox = 0; ox < sub; ++ox) {
           const WeightedDirection d = texel_sample(basis, f, i, j, ox, oy, sub, size);
-          const i64 g = d.y >= 0.0 ? 0 : 1;
-          const double den = 1.0 + std::fabs(d.y);
-          const double px =
-              std::min(std::max((d.x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0);
-          const double py =
-              std::min(std::max((d.z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0);
-          const i64 x0 = std::min(static_cast<i64>(std::floor(px)), m - 2);
-          const i64 y0 = std::min(static_cast<i64>(std::floor(py)), m - 2);
-          const double fx = px - x0;
-          const double fy = py - y0;
-          const double* p00 = faces + ((g * m + y0) * m + x0) * channels;
-          const double* p01 = p00 + channels;
-          const double* p10 = p00 + m * channels;
-          const double* p11 = p10 + channels;
-          for (i64 c = 0; c < channels; ++c) {
-            const double top = p00[c] * (1.0 - fx) + p01[c] * fx;
-            const double bottom = p10[c] * (1.0 - fx) + p11[c] * fx;
-            acc[c] += d.weight * (top * (1.0 - fy) + bottom * fy);
-          }
+          const ParaboloidRead read = paraboloid_read(faces, m, channels, padding, d.x, d.y, d.z);
+          for (i64 c = 0; c < channels; ++c) acc[c] += d.weight * read(c);
           total += d.weight;
         }
       }

@@ -2,6 +2,7 @@
 // the point sums of the lights and of the brute-force residual (satbake.diffuse).
 #include "common.hpp"
 #include "lobes.hpp"
+#include "paraboloid.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -70,26 +71,10 @@ void downsample(CArray<T> data, CArray<double> omega, i64 padding, i64 b, Array<
 // lookup for the queries [begin, end).
 SATBAKE_HOT void lookup_range(const double* faces, i64 m, i64 channels, i64 padding,
                               const double* dirs, double* out, i64 begin, i64 end) {
-  const i64 n = m - 2 * padding;
   for (i64 q = begin; q < end; ++q) {
-    const double x = dirs[3 * q], y = dirs[3 * q + 1], z = dirs[3 * q + 2];
-    const i64 f = y >= 0.0 ? 0 : 1;
-    const double den = 1.0 + std::fabs(y);
-    const double px = std::min(std::max((x / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0);
-    const double py = std::min(std::max((z / den + 1.0) * 0.5 * n - 0.5 + padding, 0.0), m - 1.0);
-    const i64 x0 = std::min(static_cast<i64>(std::floor(px)), m - 2);
-    const i64 y0 = std::min(static_cast<i64>(std::floor(py)), m - 2);
-    const double fx = px - x0;
-    const double fy = py - y0;
-    const double* t00 = faces + ((f * m + y0) * m + x0) * channels;
-    const double* t01 = t00 + channels;
-    const double* t10 = t00 + m * channels;
-    const double* t11 = t10 + channels;
-    for (i64 c = 0; c < channels; ++c) {
-      const double top = t00[c] * (1.0 - fx) + t01[c] * fx;
-      const double bottom = t10[c] * (1.0 - fx) + t11[c] * fx;
-      out[q * channels + c] = top * (1.0 - fy) + bottom * fy;
-    }
+    const ParaboloidRead read =
+        paraboloid_read(faces, m, channels, padding, dirs[3 * q], dirs[3 * q + 1], dirs[3 * q + 2]);
+    for (i64 c = 0; c < channels; ++c) out[q * channels + c] = read(c);
   }
 }
 
