@@ -31,6 +31,7 @@ import math
 import multiprocessing
 import os
 import signal
+import stat
 import struct
 import sys
 import time
@@ -40,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from satbake import naming
 from satbake.errors import SatbakeError
 from satbake.settings import Settings, padding_for
 
@@ -122,14 +124,16 @@ def expand_inputs(patterns: Iterable[str | os.PathLike[str]]) -> tuple[list[str]
 
     A glob (``*``, ``?``, ``[``; ``**`` recurses) expands to its matching files, sorted; a folder
     to the probe files directly inside it (:data:`PROBE_SUFFIXES`); anything else is kept as
-    given, so a missing file is reported by its bake.  Duplicates are dropped, order kept.
+    given, so a missing file is reported by its bake.  Duplicates are dropped, order kept.  A
+    FIFO or device counts as a file here, so its bake refuses it by name (bad input).
     """
     found: list[str] = []
     unmatched: list[str] = []
     for pattern in patterns:
         text = os.fspath(pattern)
         if glob.has_magic(text) and "{face}" not in text:
-            matches = sorted(p for p in glob.glob(text, recursive=True) if Path(p).is_file())
+            # Anything but a folder: a FIFO or device that matches fails by name (bad input).
+            matches = sorted(p for p in glob.glob(text, recursive=True) if _not_folder(p))
             if not matches:
                 unmatched.append(text)
             found.extend(matches)
@@ -137,7 +141,7 @@ def expand_inputs(patterns: Iterable[str | os.PathLike[str]]) -> tuple[list[str]
             inside = sorted(
                 str(p)
                 for p in Path(text).iterdir()
-                if p.is_file() and p.suffix.lower() in PROBE_SUFFIXES
+                if _not_folder(p) and p.suffix.lower() in PROBE_SUFFIXES
             )
             if not inside:
                 unmatched.append(text)
@@ -147,23 +151,21 @@ def expand_inputs(patterns: Iterable[str | os.PathLike[str]]) -> tuple[list[str]
     return list(dict.fromkeys(found)), unmatched
 
 
+def _not_folder(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` exists (following links) and is not a folder: a file, FIFO, device."""
+    try:
+        return not stat.S_ISDIR(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
 def destinations(
-    probes: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str]
+    probes: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    reserved: Iterable[str] = (),
 ) -> list[Path]:
-    """``OUT/<stem>``; where stems collide, ``OUT/<parent>_<stem>``, then a ``-<n>`` suffix."""
-    root = Path(out)
-    paths = [Path(os.fspath(p).replace("{face}", "")) for p in probes]
-    stems = [p.stem for p in paths]
-    names = [
-        s if stems.count(s) == 1 else f"{p.parent.name}_{s}"
-        for p, s in zip(paths, stems, strict=True)
-    ]
-    seen: dict[str, int] = {}
-    result = []
-    for name in names:
-        seen[name] = seen.get(name, 0) + 1
-        result.append(root / (name if seen[name] == 1 else f"{name}-{seen[name]}"))
-    return result
+    """``OUT/<name>`` per probe, by the naming policy of :mod:`satbake.naming`."""
+    return [Path(out) / n.name for n in naming.plan(probes, reserved)]
 
 
 # --- memory --------------------------------------------------------------------------------------
@@ -217,10 +219,8 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
 
 def image_size(path: str | os.PathLike[str]) -> tuple[int, int] | None:
     """(width, height) from the header of an OpenEXR, Radiance HDR, PFM or PNG file, or None."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(1 << 16)
-    except OSError:
+    head = read_head(path, 1 << 16)
+    if head is None:
         return None
     try:
         if head[:4] == b"\x76\x2f\x31\x01":  # OpenEXR: attributes until an empty name
@@ -250,6 +250,28 @@ def image_size(path: str | os.PathLike[str]) -> tuple[int, int] | None:
     except (ValueError, IndexError, KeyError, struct.error):
         return None
     return None
+
+
+def read_head(path: str | os.PathLike[str], size: int) -> bytes | None:
+    """The first ``size`` bytes of a regular file, or None (missing, unreadable, not regular).
+
+    Checked with ``stat`` before it is opened (a device is never opened), then opened with
+    ``O_NONBLOCK`` and checked again with ``fstat``, so a FIFO swapped in never blocks.
+    """
+    try:
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            return None
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        return os.read(fd, size)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
 # --- running one job -----------------------------------------------------------------------------
@@ -674,7 +696,7 @@ def bake_many(
     budget is ``settings.max_memory``.  ``cache_dir`` None disables the cache.
     """
     names = [os.fspath(p) for p in probes]
-    targets = destinations(names, out)
+    targets = destinations(names, out, naming.reserved_in(out, cache_dir))
     count = len(names)
     workers = default_jobs(count) if jobs is None else max(1, jobs)
     cache = None if cache_dir is None else os.fspath(cache_dir)
@@ -687,6 +709,10 @@ def bake_many(
     # small probes fill in at the end, so the workers finish together.  Results keep input order.
     queue.sort(key=lambda item: -estimates[item[0]])
     results: dict[int, BakeResult] = {}
+    from satbake.staging import sweep_staging
+
+    for folder in dict.fromkeys(t.parent for t in targets):  # what killed bakes left
+        sweep_staging(folder)
     if workers == 1 or count <= 1:
         install_faults()
     pool = WorkerPool(
@@ -707,6 +733,11 @@ def bake_many(
                 results[result.tag] = result
                 if on_result is not None:
                     on_result(result)
+    except BaseException:  # SIGINT / SIGTERM (KeyboardInterrupt): stop the workers now
+        pool.terminate()
+        for folder in dict.fromkeys(t.parent for t in targets):  # the staging they held
+            sweep_staging(folder)
+        raise
     finally:
         pool.close()
     return [results[i] for i in range(count)]

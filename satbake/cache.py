@@ -2,7 +2,8 @@
 
 Two kinds of entry live under one cache folder (default ``OUT/.satbake-cache``; ``--cache-dir``)::
 
-    results/<key>/        a whole bake (its files and manifest.json), hard-linked into outputs
+    results/<key>/        a whole bake (its files, manifest.json and sha256.json), hard-linked
+                          into outputs
     sats/<kk>/<key>.npz   one SAT table (of one image, one plan), reused by any bake that needs it
 
 Locks (``fcntl.flock``, released by the kernel when their process dies) live in
@@ -29,18 +30,27 @@ the cache (disk full) is logged and never fails the bake.
 
 Outputs share inodes with ``results/`` (hard links, or copies across file systems): satbake
 replaces outputs by renaming, never in place; a tool that edits an output file in place edits the
-cached copy too.  Deleting the cache folder at any time is safe.  There is no eviction yet.
+cached copy too.  Deleting the cache folder at any time is safe.
+
+**Integrity.**  Every entry records a sha256 of its content when it is stored (a result's
+``sha256.json``: one per file, manifest included; a SAT's ``meta.sha256``), and every reuse checks
+it: an "unchanged" destination is hashed against its entry, a result is hashed before it is linked,
+a table after it is loaded.  A damaged entry (truncated, garbled, a file missing) is evicted with
+one warning naming the probe and the file, and the work is done again; a damaged published output
+is rebuilt, never reported unchanged.  There is no other eviction yet.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import hashlib
 import json
 import logging
 import os
 import shutil
+import stat
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
@@ -70,6 +80,7 @@ __all__ = [
 CACHE_FORMAT = 1
 NOT_OUTPUT_FIELDS = frozenset({"backend", "max_memory"})
 TABLE_OUTPUTS = frozenset({"sat", "chain"})
+CHECKSUMS_NAME = "sha256.json"  # per result entry: {relative path: sha256}, written at store
 
 _log = logging.getLogger(__name__)
 
@@ -94,7 +105,14 @@ def input_sha256(path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
     """sha256 of the probe's bytes, exactly as the manifest's ``input.sha256``."""
     digest = hashlib.sha256()
     for file in _probe_files(path):
-        with file.open("rb") as handle:
+        # O_NONBLOCK and a regular-file check: a FIFO or a device named like a probe never
+        # blocks here (the uncached bake then refuses it by name, satbake.probe).
+        if not stat.S_ISREG(os.stat(file).st_mode):  # before open(): a device is never opened
+            raise OSError(errno.EINVAL, "not a regular file", str(file))
+        fd = os.open(file, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as handle:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise OSError(errno.EINVAL, "not a regular file", str(file))
             for block in iter(lambda: handle.read(1 << 20), b""):
                 digest.update(block)
     return digest.hexdigest()
@@ -211,6 +229,7 @@ class TableCache:
     input_sha: str
     klass: str
     read: bool = True
+    probe: str = ""  # the input's name, for warnings
     hits: int = 0
     builds: int = 0
 
@@ -239,11 +258,19 @@ class TableCache:
         try:
             with np.load(path, allow_pickle=False) as entry:
                 meta = json.loads(str(entry["meta"]))
-                table = SatTable(entry["data"], plan, meta["backend"], meta["device"], {})
+                data = entry["data"]
+                if meta.get("sha256") != _array_sha256(data):
+                    raise ValueError("sha256 mismatch")
+                table = SatTable(data, plan, meta["backend"], meta["device"], {})
         except FileNotFoundError:
             return None
         except Exception as exc:  # a damaged entry: rebuild it
-            _log.warning("%s: unreadable cache entry, rebuilding: %s", path, exc)
+            _log.warning(
+                "%s: cache entry %s is damaged (%s); evicted, rebuilding",
+                self.probe or "cache",
+                path,
+                exc,
+            )
             path.unlink(missing_ok=True)
             return None
         self.hits += 1
@@ -252,7 +279,11 @@ class TableCache:
     def put(self, image: np.ndarray, table: SatTable) -> None:
         """Store a table (atomically; failures are logged, never raised)."""
         path = self._path(image, table.plan)
-        meta = {"backend": table.backend, "device": table.device}
+        meta = {
+            "backend": table.backend,
+            "device": table.device,
+            "sha256": _array_sha256(table.data),
+        }
         tmp = None
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -371,9 +402,9 @@ class Cache:
             }
         )
 
-    def tables(self, input_sha: str, klass: str, read: bool = True) -> TableCache:
+    def tables(self, input_sha: str, klass: str, read: bool = True, probe: str = "") -> TableCache:
         """The SAT table entries of one input (``read`` False: store only, for ``--force``)."""
-        return TableCache(self.root / "sats", input_sha, klass, read)
+        return TableCache(self.root / "sats", input_sha, klass, read, probe=probe)
 
     # -- locks --------------------------------------------------------------------------------
 
@@ -391,8 +422,41 @@ class Cache:
 
     # -- whole results ------------------------------------------------------------------------
 
+    def _entry(self, key: str) -> Path:
+        return self.root / "results" / key
+
+    def _sums(self, key: str) -> dict[str, str] | None:
+        """The entry's recorded sha256 per file (``sha256.json``), or None when unreadable."""
+        try:
+            sums = json.loads((self._entry(key) / CHECKSUMS_NAME).read_text())
+        except (OSError, ValueError):
+            return None
+        if not isinstance(sums, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in sums.items()
+        ):
+            return None
+        return sums
+
+    def _evict(self, key: str) -> None:
+        """Remove a damaged result entry (renamed away first, so it is never seen half gone)."""
+        entry = self._entry(key)
+        try:
+            gone = Path(
+                tempfile.mkdtemp(prefix=f".{key[:12]}.", suffix=".evicted", dir=entry.parent)
+            )
+            os.replace(entry, gone / "entry")
+        except OSError:
+            shutil.rmtree(entry, ignore_errors=True)
+            return
+        shutil.rmtree(gone, ignore_errors=True)
+
     def unchanged(self, destination: Path, key: str, input_path: str) -> dict[str, Any] | None:
-        """The destination's manifest when it already holds this key's result, else None."""
+        """The destination's manifest when it already holds this key's result, else None.
+
+        Every published file is checked against the sha256 its cache entry recorded; a damaged
+        one is named in one warning and the result is rebuilt (its entry evicted when it shares
+        the damaged file's inode).  Without an intact entry nothing can be vouched for: None.
+        """
         try:
             manifest: dict[str, Any] = json.loads((destination / MANIFEST_NAME).read_text())
         except (OSError, ValueError):
@@ -401,21 +465,47 @@ class Cache:
             return None
         if manifest.get("input", {}).get("path") != input_path:
             return None
-        if not all((destination / f["path"]).is_file() for f in manifest.get("files", [])):
+        names = sorted({f["path"] for f in manifest.get("files", [])})
+        if not all((destination / name).is_file() for name in names):
             return None
+        sums = self._sums(key)
+        if sums is None:
+            return None
+        for name in names:
+            why = _damage(destination / name, sums.get(name))
+            if why is not None:
+                _log.warning(
+                    "%s: published output %s is damaged (%s); rebaking",
+                    input_path,
+                    destination / name,
+                    why,
+                )
+                with contextlib.suppress(OSError):
+                    if os.path.samefile(destination / name, self._entry(key) / name):
+                        self._evict(key)
+                return None
         return manifest
 
     def reuse(self, key: str, destination: Path, input_path: str) -> dict[str, Any] | None:
-        """Link a cached result into ``destination`` (atomically); None when there is none."""
-        entry = self.root / "results" / key
+        """Link a cached result into ``destination`` (atomically); None when there is none.
+
+        Every file of the entry (its manifest included) is checked against the sha256 recorded
+        when it was stored; a damaged or incomplete entry is evicted with one warning naming the
+        probe and the file, and the caller bakes again.
+        """
+        entry = self._entry(key)
         start = time.perf_counter()
-        try:
-            manifest: dict[str, Any] = json.loads((entry / MANIFEST_NAME).read_text())
-        except (OSError, ValueError):
+        if not entry.is_dir():
             return None
+        damaged = self._damaged_entry(key)
+        if damaged is not None:
+            _log.warning(
+                "%s: cache entry %s is damaged (%s); evicted, rebaking", input_path, *damaged
+            )
+            self._evict(key)
+            return None
+        manifest: dict[str, Any] = json.loads((entry / MANIFEST_NAME).read_text())
         names = sorted({f["path"] for f in manifest.get("files", [])})
-        if not all((entry / name).is_file() for name in names):
-            return None
         with staged_directory(destination) as staging:
             for name in names:
                 (staging / name).parent.mkdir(parents=True, exist_ok=True)
@@ -427,14 +517,69 @@ class Cache:
             write_json(staging / MANIFEST_NAME, manifest)
         return manifest
 
-    def store(self, key: str, folder: Path) -> None:
-        """Keep a finished output folder as the result of ``key`` (failures only logged)."""
+    def _damaged_entry(self, key: str) -> tuple[Path, str] | None:
+        """(file, why) for the first damaged file of the entry ``key``, None when it is intact."""
+        entry = self._entry(key)
+        sums = self._sums(key)
+        if sums is None:
+            return entry / CHECKSUMS_NAME, "missing or unreadable checksums"
+        why = _damage(entry / MANIFEST_NAME, sums.get(MANIFEST_NAME))
+        if why is not None:
+            return entry / MANIFEST_NAME, why
         try:
-            with staged_directory(self.root / "results" / key) as staging:
+            manifest = json.loads((entry / MANIFEST_NAME).read_text())
+            names = sorted({str(f["path"]) for f in manifest.get("files", [])})
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return entry / MANIFEST_NAME, "unreadable manifest"
+        for name in names:
+            why = _damage(entry / name, sums.get(name))
+            if why is not None:
+                return entry / name, why
+        return None
+
+    def store(self, key: str, folder: Path) -> None:
+        """Keep a finished output folder as the result of ``key`` (failures only logged).
+
+        The sha256 of every file is recorded in the entry's ``sha256.json``, written last, so
+        an entry without it (or with a file that no longer matches it) is never reused.
+        """
+        try:
+            with staged_directory(self._entry(key)) as staging:
+                sums: dict[str, str] = {}
                 for path in sorted(folder.rglob("*")):
                     if path.is_file():
-                        target = staging / path.relative_to(folder)
+                        name = path.relative_to(folder).as_posix()
+                        target = staging / name
                         target.parent.mkdir(parents=True, exist_ok=True)
                         _link_or_copy(path, target)
+                        sums[name] = file_sha256(target)
+                write_json(staging / CHECKSUMS_NAME, sums)
         except Exception as exc:  # the bake succeeded; a cache failure must not undo that
             _log.warning("cache: cannot store result %s: %s", key[:12], exc)
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of one file's bytes."""
+    with path.open("rb") as handle:
+        return hashlib.file_digest(handle, "sha256").hexdigest()
+
+
+def _array_sha256(array: np.ndarray) -> str:
+    """sha256 over an array's dtype, shape and bytes (a SAT entry's content hash)."""
+    array = np.ascontiguousarray(array)
+    digest = hashlib.sha256(f"{array.dtype.str}{array.shape}".encode())
+    digest.update(array.data)
+    return digest.hexdigest()
+
+
+def _damage(path: Path, expected: str | None) -> str | None:
+    """Why ``path`` does not hold the bytes whose sha256 is ``expected`` (None: it does)."""
+    if expected is None:
+        return "no recorded checksum"
+    try:
+        actual = file_sha256(path)
+    except FileNotFoundError:
+        return "missing"
+    except OSError as exc:
+        return f"unreadable: {exc.strerror or exc}"
+    return None if actual == expected else "sha256 mismatch"

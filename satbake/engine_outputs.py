@@ -10,6 +10,7 @@ bake's staging folder, so a failure leaves nothing half-written.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -21,6 +22,9 @@ import numpy as np
 from satbake import paraboloid as pb
 
 __all__ = ["cached_brdf_lut", "lut_cache_dir", "write_engine_outputs"]
+
+_log = logging.getLogger(__name__)
+LUT_TOLERANCE = 1e-9  # a LUT cache above 1 by more than rounding is damaged
 
 
 def _cube_block_average(faces: np.ndarray, factor: int) -> np.ndarray:
@@ -302,11 +306,16 @@ def cached_brdf_lut(size: int, samples: int, variant: str) -> tuple[np.ndarray, 
     folder = lut_cache_dir()
     path = folder / f"{variant}_{size}x{size}_{samples}_v{__version__}_compiled.npy"
     try:
-        lut = np.load(path)
-        if lut.shape == (size, size, 2):
-            return lut, True
-    except (OSError, ValueError):
+        lut = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
         pass
+    except (OSError, ValueError, EOFError) as exc:
+        _log.warning("%s: unreadable BRDF LUT cache, recomputing: %s", path, exc)
+    else:
+        why = _lut_invalid(lut, size)
+        if why is None:
+            return lut, True
+        _log.warning("%s: invalid BRDF LUT cache (%s), recomputing", path, why)
     lut = brdf_lut(size, size, samples, variant)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -317,6 +326,19 @@ def cached_brdf_lut(size: int, samples: int, variant: str) -> tuple[np.ndarray, 
     except OSError:
         pass  # an unwritable cache only costs the next bake the computation
     return lut, False
+
+
+def _lut_invalid(lut: Any, size: int) -> str | None:
+    """Why a loaded LUT cache is not a valid ``[size, size, 2]`` float64 LUT (None: it is)."""
+    if not isinstance(lut, np.ndarray) or lut.shape != (size, size, 2):
+        return f"shape {getattr(lut, 'shape', None)}, expected {(size, size, 2)}"
+    if lut.dtype != np.float64:
+        return f"dtype {lut.dtype}, expected float64"
+    if not np.isfinite(lut).all():
+        return f"{int(np.count_nonzero(~np.isfinite(lut)))} non-finite values"
+    if lut.min() < 0.0 or lut.max() > 1.0 + LUT_TOLERANCE:
+        return f"values in [{lut.min():.3g}, {lut.max():.3g}], expected [0, 1]"
+    return None
 
 
 def _brdf_outputs(folder: Path, settings: Any) -> tuple[list[dict[str, Any]], bool]:

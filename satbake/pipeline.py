@@ -158,7 +158,7 @@ def _cached_bake(
                 raise OutputError(f"{out_dir}: cannot write: {exc.strerror or exc}") from exc
             if manifest is not None:
                 return manifest
-        tables = cache.tables(sha, klass, read=not force)
+        tables = cache.tables(sha, klass, read=not force, probe=name)
         extra["cache"] = {"key": key, "outcome": "baked"}
         manifest = _bake(probe_path, out_dir, config, name, skipped, tables, extra)
         cache.store(key, out_dir)

@@ -28,6 +28,7 @@ import hashlib
 import logging
 import math
 import os
+import stat
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -441,10 +442,14 @@ def _opened(paths: Sequence[Path], layer: str | None) -> Iterator[list[_Header]]
 
 
 def _open(path: Path, layer: str | None) -> _Header:
-    if not path.exists():
-        raise ProbeError(path, "no such file")
-    if not path.is_file():
-        raise ProbeError(path, "not a regular file")
+    try:
+        mode = os.stat(path).st_mode  # before any open(): a FIFO would block it
+    except FileNotFoundError:
+        raise ProbeError(path, "no such file") from None
+    except OSError as exc:
+        raise ProbeError(path, f"cannot read: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        raise ProbeError(path, f"not a regular file ({_file_kind(mode)})")
     if path.stat().st_size == 0:
         raise ProbeError(path, "empty file (0 bytes)")
     inp = oiio.ImageInput.open(str(path), _open_config())
@@ -476,6 +481,17 @@ def _open(path: Path, layer: str | None) -> _Header:
 
 
 @functools.lru_cache(maxsize=1)
+def _file_kind(mode: int) -> str:
+    kinds = (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    )
+    return next((name for test, name in kinds if test(mode)), "not a file")
+
+
 def _open_config() -> Any:
     """Open hints: PFM rows are stored bottom to top, and OIIO 3 only flips them when asked."""
     config = oiio.ImageSpec()

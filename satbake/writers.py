@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from satbake.errors import OutputError
+from satbake.staging import new_staging
 
 CHANNELS = ("R", "G", "B")
 _COMPRESSION = {
@@ -140,16 +141,15 @@ def staged_directory(destination: Path) -> Iterator[Path]:
 
     An existing ``destination`` is replaced only once the new one is complete.  On any error the
     staging folder is removed, ``destination`` is left as it was (absent stays absent), and folders
-    this call created are removed again if they are empty.
+    this call created are removed again if they are empty.  The staging folder is locked while it
+    exists (:func:`satbake.staging.sweep_staging` removes those a killed process left).
     """
     destination = Path(destination)
     parent = destination.parent
     created = [p for p in (parent, *parent.parents) if not p.exists()]
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(
-            tempfile.mkdtemp(prefix=f".{destination.name}.", suffix=".partial", dir=parent)
-        )
+        staging, lock = new_staging(destination, parent)
     except OSError as exc:
         raise OutputError(f"{parent}: cannot create output folder: {exc.strerror or exc}") from exc
     try:
@@ -172,3 +172,5 @@ def staged_directory(destination: Path) -> Iterator[Path]:
             except OSError:
                 break
         raise
+    finally:
+        os.close(lock)

@@ -278,7 +278,7 @@ def add_skip_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _destinations(probes: list[Path], out: Path) -> list[Path]:
-    """OUT/<stem>, with the parent folder's name added where two probes share a stem."""
+    """OUT/<name> per probe (satbake.naming: safe, unique, deterministic)."""
     from satbake.batch import destinations
 
     return destinations(probes, out)
@@ -296,7 +296,7 @@ def needs_from_args(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake import batch
+    from satbake import batch, naming
     from satbake.config import CACHE_DIRNAME
 
     config = config_from_args(args, jobs=args.jobs, cache_dir=args.cache_dir)
@@ -320,6 +320,14 @@ def run(args: argparse.Namespace) -> int:
 
     for pattern in unmatched:
         print(f"satbake: error: {pattern}: no probe file matches", file=sys.stderr)
+    renamed = {
+        n.probe: n.renamed
+        for n in naming.plan(probes, naming.reserved_in(args.out, cache_dir))
+        if n.renamed
+    }
+    if not args.quiet:
+        for probe, why in renamed.items():
+            print(f"satbake: note: {probe}: output folder renamed ({why})", file=sys.stderr)
     start = time.perf_counter()
     results = batch.bake_many(
         probes,
@@ -333,7 +341,10 @@ def run(args: argparse.Namespace) -> int:
         log_level=logging.ERROR if args.quiet else logging.WARNING,
     )
     progress.stop()
-    entries = [r.to_json() for r in results] + [
+    entries = [
+        {**r.to_json(), **({"renamed": renamed[r.probe]} if r.ok and r.probe in renamed else {})}
+        for r in results
+    ] + [
         {
             "probe": p,
             "ok": False,
@@ -355,6 +366,7 @@ def run(args: argparse.Namespace) -> int:
                 "ok": sum(1 for e in entries if e["ok"]),
                 "failed": sum(1 for e in entries if not e["ok"]),
                 **{kind: outcomes.count(kind) for kind in ("baked", "reused", "unchanged")},
+                "renamed": sum(1 for e in entries if "renamed" in e),
                 "seconds": round(time.perf_counter() - start, 3),
                 "jobs": options.jobs or batch.default_jobs(len(probes)),
                 "cache_dir": None if cache_dir is None else str(cache_dir),

@@ -1,0 +1,677 @@
+"""Issue #14 [hardening]: the fuzz and fault suite; one section per defect."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from satbake import naming
+from satbake.config import CACHE_DIRNAME
+
+# --- items 2 and 3: output folder names (satbake.naming) -----------------------------------------
+
+_NAMING_PROPS = settings(
+    derandomize=True,
+    max_examples=300,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+_NAMING_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1"]
+
+
+def _naming_probe(path: Path, value: float) -> Path:
+    from tests.probes import write_image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_image(path, np.full((8, 16, 3), value, np.float32))
+
+
+def _naming_cli(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    exe = Path(sys.executable).with_name("satbake")
+    return subprocess.run(
+        [str(exe), "bake", *args, *_NAMING_BAKE, "--json"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+def _naming_tree(root: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and CACHE_DIRNAME not in p.parts
+    }
+
+
+def test_naming_dot_stems_never_bake_into_out_and_keep_earlier_results(tmp_path):
+    """#14.2: ``..exr`` (stem ``.``) and ``...exr`` (stem ``..``) get ordinary folders in OUT."""
+    out = tmp_path / "out"
+    _naming_probe(tmp_path / "sky.exr", 1.0)
+    first = _naming_cli(tmp_path, "sky.exr", "-o", "out")
+    assert first.returncode == 0, first.stderr
+    before = _naming_tree(out)
+    cache_before = {p.relative_to(out) for p in (out / CACHE_DIRNAME).rglob("*") if p.is_file()}
+    assert cache_before
+    assert "sky/manifest.json" in before
+    _naming_probe(tmp_path / "..exr", 2.0)
+    _naming_probe(tmp_path / "...exr", 3.0)
+    done = _naming_cli(tmp_path, "..exr", "...exr", "-o", "out")
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    summary = json.loads(done.stdout)
+    folders = [Path(r["out"]) for r in summary["results"]]
+    assert [f.name for f in folders] == ["probe-2", "probe"]
+    for folder, result in zip(folders, summary["results"], strict=True):
+        assert folder.parent == Path("out"), folder
+        assert not folder.name.startswith(".")
+        assert (tmp_path / folder / "manifest.json").is_file()
+        assert "not a safe folder name" in result["renamed"]
+        assert f"satbake: note: {result['probe']}: output folder renamed" in done.stderr
+    assert summary["summary"]["renamed"] == 2
+    after = _naming_tree(out)
+    assert {k: v for k, v in after.items() if k in before} == before  # sky intact
+    cache_after = {p.relative_to(out) for p in (out / CACHE_DIRNAME).rglob("*") if p.is_file()}
+    assert cache_before <= cache_after  # and its cache entries
+    hidden = [p.name for p in out.iterdir() if p.name.startswith(".")]
+    assert hidden == [CACHE_DIRNAME]  # no staging or .old folder left
+    # Deterministic: the same inputs bake into the same folders again, unchanged.
+    again = _naming_cli(tmp_path, "...exr", "..exr", "-o", "out")
+    assert again.returncode == 0, again.stderr
+    redo = {r["probe"]: (r["out"], r["outcome"]) for r in json.loads(again.stdout)["results"]}
+    assert redo == {r["probe"]: (r["out"], "unchanged") for r in summary["results"]}
+
+
+def test_naming_collisions_give_every_probe_its_own_folder(tmp_path, capsys, monkeypatch):
+    """#14.3: ``A/d/x.exr B/d/x.exr C/d_x-2.exr``: three probes, three folders, none overwritten."""
+    from satbake_cli import main
+
+    probes = ["A/d/x.exr", "B/d/x.exr", "C/d_x-2.exr"]
+    for value, name in enumerate(probes, 1):
+        _naming_probe(tmp_path / name, float(value))
+    monkeypatch.chdir(tmp_path)
+    code = main(["bake", *probes, "-o", "out", *_NAMING_BAKE, "--json"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    summary = json.loads(captured.out)
+    outs = {r["probe"]: Path(r["out"]).name for r in summary["results"]}
+    assert outs == {"A/d/x.exr": "A_d_x", "B/d/x.exr": "B_d_x", "C/d_x-2.exr": "d_x-2"}
+    assert summary["summary"]["baked"] == 3
+    assert summary["summary"]["renamed"] == 2
+    assert "renamed" not in summary["results"][2]
+    assert "shared by 2 probes" in summary["results"][0]["renamed"]
+    folders = sorted(p.name for p in (tmp_path / "out").iterdir() if not p.name.startswith("."))
+    assert folders == ["A_d_x", "B_d_x", "d_x-2"]
+    for probe, folder in outs.items():  # each folder records its own probe
+        manifest = json.loads((tmp_path / "out" / folder / "manifest.json").read_text())
+        assert probe in json.dumps(manifest)
+
+
+def test_naming_a_cache_folder_inside_out_is_reserved(tmp_path):
+    names = naming.plan(
+        ["cache.exr", "Cache.hdr", "sky.exr"], naming.reserved_in(tmp_path, tmp_path / "cache")
+    )
+    assert [n.name for n in names] == ["cache-3", "Cache-2", "sky"]
+    assert names[0].renamed == "'cache' is reserved"
+    assert naming.reserved_in(tmp_path, tmp_path.parent / "elsewhere", None) == []
+
+
+_NAMING_PIECE = st.one_of(
+    st.sampled_from(
+        [
+            ".",
+            "..",
+            "...",
+            "",
+            "-",
+            "x",
+            "X",
+            "sky",
+            "Sky",
+            "SKY",
+            "d",
+            "d_x",
+            "d_x-2",
+            "x-2",
+            "x-3",
+            "probe",
+            "probe-2",
+            "cache",
+            ".satbake-cache",
+            "nul",
+            "CON",
+            "com1.x",
+            "é",
+            "e\u0301",
+            "ß",
+            "ss",
+            "ﬁ",
+            "fi",
+            "a b",
+            "a\\b",
+            "a\x00b",
+            "\u200b",
+            "x.",
+            ". x",
+            "A_d_x",
+            "a" * 130,
+            "é" * 70,
+        ]
+    ),
+    st.text(min_size=0, max_size=12),
+)
+_NAMING_PATH = st.tuples(
+    st.lists(_NAMING_PIECE, max_size=3),
+    _NAMING_PIECE,
+    st.sampled_from([".exr", ".hdr", ".EXR", "", ".{face}.exr", "_{face}.exr"]),
+).map(
+    lambda t: "/".join(
+        [*[p.replace("/", "_") or "d" for p in t[0]], (t[1] + t[2]).replace("/", "_")]
+    )
+)
+
+
+def _naming_check(probes, reserved):
+    root = Path("/srv/out")
+    names = naming.plan(probes, reserved)
+    assert [n.probe for n in names] == probes
+    keys = [naming.key(n.name) for n in names]
+    assert len(set(keys)) == len(keys), names  # no two probes share a folder (case-folded too)
+    reserved_keys = {naming.key(r) for r in reserved}
+    for n in names:
+        target = root / n.name
+        assert target.parent == root and Path(os.path.normpath(target)) == target
+        assert n.name not in ("", ".", "..") and not n.name.startswith((".", "-"))
+        assert "/" not in n.name and "\\" not in n.name and "\x00" not in n.name
+        assert n.name.isprintable() and len(n.name.encode()) <= naming.MAX_NAME_BYTES
+        assert naming.key(n.name) not in reserved_keys
+        assert n.name.partition(".")[0].casefold() not in {"con", "nul", "com1", "prn", "aux"}
+        assert bool(n.renamed) == (n.name != n.stem)
+    return names
+
+
+@_NAMING_PROPS
+@given(
+    st.lists(_NAMING_PATH, min_size=1, max_size=12),
+    st.lists(st.sampled_from(["cache", "probe", "x", "Sky"]), max_size=2),
+    st.randoms(use_true_random=False),
+)
+def test_naming_property_unique_safe_and_deterministic(probes, reserved, random):
+    assume(probes)
+    names = _naming_check(probes, reserved)
+    assert naming.plan(probes, reserved) == names  # deterministic
+    shuffled = list(probes)
+    random.shuffle(shuffled)
+    # The same set in another order gives every path the same folder(s).
+    mapping = sorted((n.probe, n.name) for n in names)
+    assert sorted((n.probe, n.name) for n in _naming_check(shuffled, reserved)) == mapping
+
+
+# --- issue #14 items 6 and 7: signals leave no staging; FIFOs never hang ------------------------
+# Real `satbake bake` processes; every file is made here.  A bake holds flock on its staging
+# folder; every bake start sweeps the staging folders no live process holds.
+
+import os as _os67  # noqa: E402
+import signal as _signal67  # noqa: E402
+import subprocess as _subprocess67  # noqa: E402
+import sys as _sys67  # noqa: E402
+import time as _time67  # noqa: E402
+from pathlib import Path as _Path67  # noqa: E402
+
+import pytest as _pytest67  # noqa: E402
+
+_ROOT67 = _Path67(__file__).resolve().parents[1]
+_FAST67 = ["--face-size", "16", "--backend", "cpu"]
+
+
+def _probe67(folder: _Path67, name: str, scale: float = 1.0) -> _Path67:
+    import numpy as np
+
+    from tests.probes import equirect_image, smooth, write_image
+
+    folder.mkdir(parents=True, exist_ok=True)
+    image = (equirect_image(smooth, 32) * scale).astype(np.float32)
+    return write_image(folder / name, image)
+
+
+def _cli67(*args: str, env: dict[str, str] | None = None) -> _subprocess67.Popen[str]:
+    environment = {
+        **_os67.environ,
+        "PYTHONPATH": _os67.pathsep.join([str(_ROOT67), str(_ROOT67 / "cli")]),
+        **(env or {}),
+    }
+    return _subprocess67.Popen(
+        [_sys67.executable, "-m", "satbake_cli", *args],
+        env=environment,
+        text=True,
+        stdout=_subprocess67.PIPE,
+        stderr=_subprocess67.PIPE,
+    )
+
+
+def _run67(*args: str, timeout: float = 60) -> tuple[int, str, str]:
+    proc = _cli67(*args)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except _subprocess67.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise AssertionError(f"satbake {' '.join(args)}: still running after {timeout} s") from None
+    return proc.returncode, out, err
+
+
+def _staging67(out: _Path67) -> list[_Path67]:
+    return sorted(p for p in out.iterdir() if p.name.endswith((".partial", ".claim")))
+
+
+def _snapshot67(folder: _Path67) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def _wait_half_written67(out: _Path67, proc: _subprocess67.Popen[str], count: int = 1) -> None:
+    """Until ``count`` staging folders hold their first EXR (SATBAKE_FAULT_SLOW sleeps there)."""
+    deadline = _time67.monotonic() + 60
+    while _time67.monotonic() < deadline:
+        if len(list(out.glob(".*.partial/*.exr.slow"))) >= count:
+            return
+        assert proc.poll() is None, proc.communicate()
+        _time67.sleep(0.05)
+    proc.kill()
+    raise AssertionError(f"no half-written staging folder in {out} within 60 s")
+
+
+@_pytest67.fixture
+def earlier67(tmp_path: _Path67) -> tuple[_Path67, _Path67, dict[str, bytes]]:
+    """OUT holding an earlier result (``first``), and that result's bytes."""
+    out = tmp_path / "out"
+    first = _probe67(tmp_path / "in", "first.exr")
+    code, _, err = _run67("bake", str(first), "-o", str(out), *_FAST67)
+    assert code == 0, err
+    return tmp_path, out, _snapshot67(out / "first")
+
+
+@_pytest67.mark.parametrize("jobs", ["1", "2"])
+def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
+    tmp_path, out, before = earlier67
+    probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
+    proc = _cli67(
+        "bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67,
+        env={"SATBAKE_FAULT_SLOW": "60"},
+    )  # fmt: skip
+    _wait_half_written67(out, proc, count=int(jobs))
+    proc.send_signal(_signal67.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "satbake: interrupted" in err
+    assert _staging67(out) == []
+    assert not any((out / p.stem).exists() for p in probes)  # nothing half-made published
+    assert _snapshot67(out / "first") == before
+
+
+@_pytest67.mark.parametrize("jobs", ["1", "2"])
+def test_sigkill_mid_bake_staging_is_swept_by_the_next_bake(earlier67, jobs):
+    tmp_path, out, before = earlier67
+    probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
+    args = ["bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67]
+    proc = _cli67(*args, env={"SATBAKE_FAULT_SLOW": "60"})
+    _wait_half_written67(out, proc, count=int(jobs))
+    proc.kill()  # the workers die with it (PR_SET_PDEATHSIG)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -_signal67.SIGKILL
+    assert len(_staging67(out)) == int(jobs)  # what SIGKILL leaves: nothing runs on SIGKILL
+    assert not any((out / p.stem).exists() for p in probes)
+    code, _, err = _run67(*args)
+    assert code == 0, err
+    assert _staging67(out) == []
+    assert all((out / p.stem / "manifest.json").is_file() for p in probes)
+    assert _snapshot67(out / "first") == before
+
+
+def test_a_live_concurrent_bakes_staging_is_not_swept(earlier67):
+    tmp_path, out, before = earlier67
+    late = _probe67(tmp_path / "in", "late.exr", 3.0)
+    stale = out / ".gone.x1y2z3.partial"  # a killed bake's leftover: nobody holds its lock
+    stale.mkdir()
+    (stale / "faces.exr").write_bytes(b"v/1\x01half")
+    live = _cli67("bake", str(late), "-o", str(out), *_FAST67, env={"SATBAKE_FAULT_SLOW": "60"})
+    try:
+        _wait_half_written67(out, live)
+        (held,) = [p for p in _staging67(out) if p != stale]
+        other = _probe67(tmp_path / "in", "other.exr", 0.5)
+        code, _, err = _run67("bake", str(other), "-o", str(out), *_FAST67)
+        assert code == 0, err
+        assert not stale.exists()  # swept
+        assert held.is_dir() and any(held.glob("*.exr.slow"))  # the live bake's, untouched
+        assert live.poll() is None
+    finally:
+        live.send_signal(_signal67.SIGTERM)
+        _, err = live.communicate(timeout=60)
+    assert live.returncode == 130, err
+    assert _staging67(out) == []
+    assert (out / "other" / "manifest.json").is_file()
+    assert _snapshot67(out / "first") == before
+
+
+@_pytest67.mark.parametrize(
+    "extra", [[], ["--no-cache"], ["-j", "2"]], ids=["cache", "no-cache", "j2"]
+)
+def test_a_fifo_beside_a_good_probe_fails_by_name_and_the_good_one_bakes(tmp_path, extra):
+    good = _probe67(tmp_path / "in", "good.exr")
+    fifo = tmp_path / "in" / "probe.exr"
+    _os67.mkfifo(fifo)
+    out = tmp_path / "out"
+    code, _, err = _run67("bake", str(good), str(fifo), "-o", str(out), *_FAST67, *extra)
+    assert code == 6, err
+    lines = [line for line in err.splitlines() if line.startswith("satbake: error:")]
+    assert lines == [f"satbake: error: {fifo}: not a regular file (a FIFO)"]
+    assert (out / "good" / "manifest.json").is_file()
+    assert not (out / "probe").exists() and _staging67(out) == []
+
+
+@_pytest67.mark.parametrize("form", ["glob", "folder"])
+def test_a_fifo_matched_by_a_glob_or_in_a_folder_fails_by_name(tmp_path, form):
+    _probe67(tmp_path / "in", "good.exr")
+    fifo = tmp_path / "in" / "probe.exr"
+    _os67.mkfifo(fifo)
+    out = tmp_path / "out"
+    source = str(tmp_path / "in" / "*.exr") if form == "glob" else str(tmp_path / "in")
+    code, _, err = _run67("bake", source, "-o", str(out), *_FAST67)
+    assert code == 6, err
+    lines = [line for line in err.splitlines() if line.startswith("satbake: error:")]
+    assert lines == [f"satbake: error: {fifo}: not a regular file (a FIFO)"]
+    assert (out / "good" / "manifest.json").is_file()
+
+
+def test_a_fifo_alone_fails_with_exit_3_within_the_timeout(tmp_path):
+    fifo = tmp_path / "probe.exr"
+    _os67.mkfifo(fifo)
+    code, _, err = _run67("bake", str(fifo), "-o", str(tmp_path / "out"), *_FAST67)
+    assert code == 3, err
+    assert err.strip() == f"satbake: error: {fifo}: not a regular file (a FIFO)"
+    code, _, err = _run67("info", str(fifo))
+    assert code == 3, err
+    assert err.strip() == f"satbake: error: {fifo}: not a regular file (a FIFO)"
+
+
+def test_watch_once_ignores_a_fifo_by_name_and_bakes_the_rest(tmp_path):
+    import json
+
+    inbox = tmp_path / "inbox"
+    _probe67(inbox, "good.exr")
+    _os67.mkfifo(inbox / "fifo.exr")
+    out = tmp_path / "out"
+    code, _, err = _run67(
+        "watch", str(inbox), "-o", str(out), "--once", "--poll", "--settle", "0.2", *_FAST67
+    )
+    assert code == 0, err
+    events = [json.loads(line) for line in err.splitlines() if line.startswith("{")]
+    ignored = [e for e in events if e["event"] == "ignored"]
+    assert [(e["name"], e["why"]) for e in ignored] == [("fifo.exr", "not a regular file")]
+    assert (out / "good" / "manifest.json").is_file()
+
+
+# --- issue #14 item 4: cache entries verified by content hash (satbake.cache) --------------------
+
+import json as _cache4_json  # noqa: E402
+import logging as _cache4_logging  # noqa: E402
+import os as _cache4_os  # noqa: E402
+import re as _cache4_re  # noqa: E402
+import shutil as _cache4_shutil  # noqa: E402
+import subprocess as _cache4_subprocess  # noqa: E402
+import sys as _cache4_sys  # noqa: E402
+import time as _cache4_time  # noqa: E402
+from pathlib import Path as _Cache4Path  # noqa: E402
+
+import numpy as _cache4_np  # noqa: E402
+import pytest as _cache4_pytest  # noqa: E402
+
+from satbake import engine_outputs as _cache4_engine  # noqa: E402
+from satbake.cache import CHECKSUMS_NAME as _CACHE4_SUMS  # noqa: E402
+from satbake.cache import file_sha256 as _cache4_sha256  # noqa: E402
+from satbake.manifest import read_manifest as _cache4_read_manifest  # noqa: E402
+from satbake.pipeline import bake as _cache4_bake  # noqa: E402
+from satbake.settings import Settings as _Cache4Settings  # noqa: E402
+from tests.conftest import EXAMPLE_PROBE as _CACHE4_PROBE  # noqa: E402
+
+_CACHE4_SETTINGS = _Cache4Settings(
+    face_size=16,
+    backend="cpu",
+    orders=(1, 2),
+    outputs=("faces", "sat", "brdf_lut"),
+    brdf_lut_size=8,
+    brdf_lut_samples=64,
+)
+
+
+@_cache4_pytest.fixture
+def cache4(tmp_path, monkeypatch):
+    """A private LUT cache, and the files of a clean (uncached) bake to compare against."""
+    monkeypatch.setenv("SATBAKE_LUT_CACHE", str(tmp_path / "lut"))
+    clean = tmp_path / "clean"
+    _cache4_bake(_CACHE4_PROBE, clean, settings=_CACHE4_SETTINGS)
+    return _cache4_files(clean)
+
+
+_CACHE4_CAPDATE = _cache4_re.compile(rb"(capDate\x00string\x00\x13\x00\x00\x00).{19}", _cache4_re.S)
+
+
+def _cache4_files(folder: _Cache4Path) -> dict[str, bytes]:
+    """Every file the manifest lists, by path (the manifest itself holds timings: left out).
+
+    brdf_lut.exr carries the EXR ``capDate`` attribute (the time it was written): masked.
+    """
+    manifest = _cache4_read_manifest(folder)
+    return {
+        f["path"]: _CACHE4_CAPDATE.sub(rb"\1" + b"0" * 19, (folder / f["path"]).read_bytes())
+        for f in manifest["files"]
+    }
+
+
+def _cache4_entry(cache: _Cache4Path) -> _Cache4Path:
+    (entry,) = (cache / "results").iterdir()
+    return entry
+
+
+def _cache4_damage(path: _Cache4Path, how: str) -> None:
+    """Damage a file in place (hard links share it): truncate, garble or delete it."""
+    if how == "delete":
+        path.unlink()
+        return
+    with path.open("r+b") as handle:
+        size = handle.seek(0, 2)
+        if how == "truncate":
+            handle.truncate(size // 2)
+        else:  # garble: same size, some bytes flipped mid-file
+            handle.seek(size // 2)
+            chunk = handle.read(16)
+            handle.seek(size // 2)
+            handle.write(bytes(b ^ 0xFF for b in chunk))
+
+
+def _cache4_warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.levelno >= _cache4_logging.WARNING]
+
+
+def _cache4_bake_logged(caplog, out: _Cache4Path, cache: _Cache4Path) -> tuple[dict, list[str]]:
+    caplog.clear()
+    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
+        manifest = _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    return manifest, _cache4_warnings(caplog)
+
+
+@_cache4_pytest.mark.parametrize("how", ["truncate", "garble"])
+@_cache4_pytest.mark.parametrize("name", ["sat_order2.exr", "faces.exr", "brdf_lut.png"])
+def test_cache4_damaged_cache_file_is_not_reported_unchanged(tmp_path, cache4, caplog, how, name):
+    """#14.4: a cache file damaged in place (so its hard-linked output too) is rebaked."""
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    assert _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    _cache4_damage(_cache4_entry(cache) / name, how)
+    assert (out / name).read_bytes() != cache4[name]  # the published file is damaged too
+    manifest, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert manifest["cache"]["outcome"] == "baked"
+    assert len(warnings) == 1 and "\n" not in warnings[0], warnings
+    assert str(_CACHE4_PROBE) in warnings[0] and str(out / name) in warnings[0]
+    assert _cache4_files(out) == cache4
+    again, warnings = _cache4_bake_logged(caplog, out, cache)  # the entry is whole again
+    assert again["cache"]["outcome"] == "unchanged" and not warnings
+    _cache4_shutil.rmtree(out)
+    again, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert again["cache"]["outcome"] == "reused" and not warnings
+    assert _cache4_files(out) == cache4
+
+
+@_cache4_pytest.mark.parametrize("how", ["truncate", "garble", "delete"])
+@_cache4_pytest.mark.parametrize("name", ["sat_order1.exr", "manifest.json", _CACHE4_SUMS])
+def test_cache4_damaged_entry_is_evicted_not_reused(tmp_path, cache4, caplog, how, name):
+    """#14.4: output folder deleted, entry damaged: the re-bake evicts it and bakes again."""
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    _cache4_shutil.rmtree(out)
+    damaged = _cache4_entry(cache) / name
+    _cache4_damage(damaged, how)
+    manifest, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert manifest["cache"]["outcome"] == "baked"
+    assert len(warnings) == 1 and "\n" not in warnings[0], warnings
+    assert str(_CACHE4_PROBE) in warnings[0] and str(damaged) in warnings[0]
+    assert _cache4_files(out) == cache4
+    assert not [p for p in (cache / "results").iterdir() if p.name.startswith(".")]
+    _cache4_shutil.rmtree(out)  # the stored entry is a good one again
+    again, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert again["cache"]["outcome"] == "reused" and not warnings
+    assert _cache4_files(out) == cache4
+
+
+def test_cache4_deleted_cache_file_leaves_a_whole_output_unchanged(tmp_path, cache4, caplog):
+    """#14.4: a cache file deleted (its published link intact): the output still verifies."""
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    (_cache4_entry(cache) / "sat_order2.exr").unlink()
+    manifest, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert manifest["cache"]["outcome"] == "unchanged" and not warnings
+    assert _cache4_files(out) == cache4
+
+
+@_cache4_pytest.mark.parametrize("how", ["truncate", "garble", "delete-checksums"])
+def test_cache4_damaged_published_copy_is_rebuilt(tmp_path, cache4, caplog, how):
+    """#14.4: a published output replaced by a damaged copy (own inode) is rebuilt."""
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    published = out / "sat_order2.exr"
+    if how == "delete-checksums":  # nothing can vouch for the output: rebuilt, silently
+        (_cache4_entry(cache) / _CACHE4_SUMS).unlink()
+        _cache4_damage(published, "garble")
+    else:
+        copy = tmp_path / "copy"
+        copy.write_bytes(published.read_bytes())
+        _cache4_damage(copy, how)
+        copy.replace(published)
+    manifest, warnings = _cache4_bake_logged(caplog, out, cache)
+    assert manifest["cache"]["outcome"] != "unchanged"
+    assert _cache4_files(out) == cache4
+    if how == "delete-checksums":
+        assert manifest["cache"]["outcome"] == "baked"
+        assert len(warnings) == 1 and _CACHE4_SUMS in warnings[0], warnings
+    else:  # the entry is intact: relinked from it
+        assert manifest["cache"]["outcome"] == "reused"
+        assert len(warnings) == 1 and "\n" not in warnings[0], warnings
+        assert str(_CACHE4_PROBE) in warnings[0] and str(published) in warnings[0]
+
+
+def test_cache4_garbled_sat_entries_are_rebuilt(tmp_path, cache4, caplog):
+    """#14.4: SAT entries carry a sha256 too: garbled ones are evicted and rebuilt."""
+    cache = tmp_path / "cache"
+    _cache4_bake(_CACHE4_PROBE, tmp_path / "out", settings=_CACHE4_SETTINGS, cache=cache)
+    tables = sorted((cache / "sats").rglob("*.npz"))
+    assert tables
+    for table in tables:
+        _cache4_damage(table, "garble")
+    changed = _CACHE4_SETTINGS.replace(exr_compression="none")  # same tables, new result key
+    _cache4_bake(_CACHE4_PROBE, tmp_path / "ref", settings=changed)
+    caplog.clear()
+    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
+        _cache4_bake(_CACHE4_PROBE, tmp_path / "new", settings=changed, cache=cache)
+    warnings = _cache4_warnings(caplog)
+    assert len(warnings) == len(tables) and all(
+        any(str(t) in w for w in warnings) for t in tables
+    ), warnings
+    assert all(w.startswith(f"{_CACHE4_PROBE}: ") for w in warnings), warnings
+    assert _cache4_files(tmp_path / "new") == _cache4_files(tmp_path / "ref")
+
+
+@_cache4_pytest.mark.parametrize("damage", ["nan", "range", "float32", "shape", "bytes"])
+def test_cache4_invalid_brdf_lut_cache_is_recomputed(tmp_path, monkeypatch, caplog, damage):
+    """#14.4: the BRDF LUT cache is validated on load (shape, dtype, finite, [0, 1])."""
+    monkeypatch.setenv("SATBAKE_LUT_CACHE", str(tmp_path / "lut"))
+    good, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")
+    assert not cached
+    (path,) = (tmp_path / "lut").iterdir()
+    bad = {
+        "nan": _cache4_np.full_like(good, _cache4_np.nan),
+        "range": good * 3.0,
+        "float32": good.astype(_cache4_np.float32),
+        "shape": good[:4],
+    }
+    if damage == "bytes":
+        path.write_bytes(b"\x93NUMPY garbage")
+    else:
+        _cache4_np.save(path, bad[damage])
+    caplog.clear()
+    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
+        lut, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")
+    warnings = _cache4_warnings(caplog)
+    assert not cached and _cache4_np.array_equal(lut, good)
+    assert len(warnings) == 1 and str(path) in warnings[0], warnings
+    again, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")  # rewritten, valid
+    assert cached and _cache4_np.array_equal(again, good)
+
+
+def test_cache4_nan_lut_cache_never_reaches_a_bake(tmp_path, cache4, caplog):
+    """#14.4: a NaN-filled LUT cache: the baked brdf_lut files equal a clean bake's."""
+    (path,) = (tmp_path / "lut").iterdir()
+    _cache4_np.save(path, _cache4_np.full((8, 8, 2), _cache4_np.nan))
+    manifest, warnings = _cache4_bake_logged(caplog, tmp_path / "out", tmp_path / "cache")
+    assert manifest["cache"]["outcome"] == "baked"
+    assert len(warnings) == 1 and str(path) in warnings[0], warnings
+    assert _cache4_files(tmp_path / "out") == cache4
+
+
+def test_cache4_cli_rebakes_a_truncated_cache_file_with_one_warning(tmp_path, cache4):
+    """#14.4 from the CLI: a truncated cache file is rebaked (exit 0), one warning line."""
+    exe = _Cache4Path(_cache4_sys.executable).with_name("satbake")
+    args = [str(exe), "bake", str(_CACHE4_PROBE), "-o", str(tmp_path / "o"), "--json"]
+    args += ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--jobs", "1"]
+    args += ["--outputs", "faces,sat,brdf_lut", "--brdf-lut-size", "8", "--brdf-lut-samples", "64"]
+    env = {**_cache4_os.environ, "SATBAKE_LUT_CACHE": str(tmp_path / "lut")}
+    first = _cache4_subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    assert first.returncode == 0, first.stderr
+    out = tmp_path / "o" / "courtyard"
+    _cache4_damage(_cache4_entry(tmp_path / "o" / ".satbake-cache") / "sat_order2.exr", "truncate")
+    run = _cache4_subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    assert run.returncode == 0, run.stderr
+    assert _cache4_json.loads(run.stdout)["results"][0]["outcome"] == "baked"
+    lines = [line for line in run.stderr.splitlines() if "warning" in line]
+    assert len(lines) == 1 and "courtyard.exr" in lines[0] and "sat_order2.exr" in lines[0]
+    assert _cache4_files(out) == cache4
+
+
+def test_cache4_hashing_a_typical_bake_is_cheap(tmp_path):
+    """#14.4: the sha256 checks cost well under a second for tens of MB (a default bake: 77 MB)."""
+    rng = _cache4_np.random.default_rng(4)
+    files = []
+    for i in range(8):
+        files.append(tmp_path / f"f{i}.bin")
+        files[-1].write_bytes(rng.bytes(5 << 20))
+    start = _cache4_time.perf_counter()
+    for path in files:
+        _cache4_sha256(path)
+    elapsed = _cache4_time.perf_counter() - start
+    assert elapsed < 1.0, f"40 MB hashed in {elapsed:.3f} s"
+    print(f"\nsha256 of 40 MB in 8 files: {elapsed * 1e3:.0f} ms ({40 / elapsed:.0f} MB/s)")
