@@ -678,6 +678,18 @@ def default_jobs(count: int) -> int:
     return max(1, min(count, os.cpu_count() or 1))
 
 
+def _check_folder(folder: Path) -> None:
+    """OutputError when ``folder``, or the nearest part of it that exists, is not a folder."""
+    from satbake.errors import OutputError
+
+    for part in (folder, *folder.parents):
+        if part.exists() or part.is_symlink():
+            if not part.is_dir():
+                what = "is a file" if part == folder else f"cannot be created: {part} is a file"
+                raise OutputError(f"{folder}: output folder {what}, not a folder")
+            return
+
+
 def bake_many(
     probes: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -696,6 +708,9 @@ def bake_many(
     budget is ``settings.max_memory``.  ``cache_dir`` None disables the cache.
     """
     names = [os.fspath(p) for p in probes]
+    for folder in (out, cache_dir):  # a file in the way fails every probe: say so once (exit 5)
+        if folder is not None:
+            _check_folder(Path(folder))
     targets = destinations(names, out, naming.reserved_in(out, cache_dir))
     count = len(names)
     workers = default_jobs(count) if jobs is None else max(1, jobs)

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from satbake.errors import SettingsError
+from satbake.plans import plan_cache_bytes
 from satbake.settings import Settings
 
 if sys.version_info >= (3, 11):
@@ -56,6 +57,7 @@ _NONE_WORDS = ("", "none", "auto", "null")
 _TRUE = ("1", "true", "yes", "on")
 _FALSE = ("0", "false", "no", "off")
 _SIZE_UNITS = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+_ENV_CHECKS = {"PLAN_CACHE_MIB": plan_cache_bytes}  # SATBAKE_* names that are no field
 
 
 @dataclass(frozen=True)
@@ -163,6 +165,9 @@ def env_values(env: Mapping[str, str] | None = None) -> tuple[dict[str, Any], di
             found["settings"][name] = value
         elif name in option_names:
             found["options"][name] = value
+    for name, check in _ENV_CHECKS.items():  # variables read outside Settings, checked here
+        if ENV_PREFIX + name in env:
+            check(env)
     return (
         _typed(Settings, found["settings"], "environment", from_text=True),
         _typed(PipelineOptions, found["options"], "environment", from_text=True),
@@ -217,6 +222,8 @@ def _load_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(handle)
     except tomllib.TOMLDecodeError as exc:
         raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the whole file first
+        raise SettingsError(f"{path}: not valid TOML: not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise SettingsError(f"{path}: cannot read: {exc.strerror or exc}") from None
 

@@ -12,15 +12,22 @@ saved.)
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
+
+from satbake.errors import SettingsError
 
 __all__ = ["plan_cache_bytes"]
 
 
-def plan_cache_bytes() -> int:
-    """``$SATBAKE_PLAN_CACHE_MIB`` in bytes (0 when unset or negative)."""
-    value = os.environ.get("SATBAKE_PLAN_CACHE_MIB", "0") or "0"
+def plan_cache_bytes(env: Mapping[str, str] | None = None) -> int:
+    """``$SATBAKE_PLAN_CACHE_MIB`` in bytes (0 when unset or negative); not an integer is a
+    :class:`~satbake.errors.SettingsError` (``satbake.config`` checks it when it reads the
+    environment, before any bake)."""
+    value = (os.environ if env is None else env).get("SATBAKE_PLAN_CACHE_MIB", "0") or "0"
     try:
         mib = int(value)
     except ValueError:
-        raise ValueError(f"SATBAKE_PLAN_CACHE_MIB must be an integer, not {value!r}") from None
+        raise SettingsError(
+            f"environment: SATBAKE_PLAN_CACHE_MIB must be an integer (MiB), not {value!r}"
+        ) from None
     return max(0, mib) << 20

@@ -724,7 +724,7 @@ def _arrange(kind: str, stack: np.ndarray) -> np.ndarray:
 def _ocio_config(name: str) -> Any:
     try:
         return OCIO.Config.CreateFromFile(name)
-    except OCIO.Exception as error:
+    except (OCIO.Exception, OCIO.ExceptionMissingFile) as error:
         raise SettingsError(f"cannot load OCIO config {name!r}: {_one_line(str(error))}") from None
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import base64
 import math
 import os
+import stat
 import tempfile
 import urllib.parse
 from collections.abc import Iterable, Sequence
@@ -57,6 +58,21 @@ CHAIN_OUTPUT = "chain"
 METAL = 1.0 - 1e-6  # metallic at or above this is a pure metal (8-bit 255 reads as exactly 1.0)
 _LEVEL_TOLERANCE = 1e-6
 _MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg", "image/webp": ".webp"}
+
+#: A scene texture may decode (width x height x channels x 4 bytes of float32) to at most this
+#: fraction of the memory budget (``Settings.max_memory``; its default without one).  The reader
+#: holds the decoded pixels plus a channel mask and copy, under twice that.
+TEXTURE_BUDGET_FRACTION = 4
+
+
+def texture_cap(max_memory: int | None = None) -> int:
+    """Bytes a scene texture may take decoded (and encoded): a quarter of the memory budget."""
+    budget = Settings.max_memory if max_memory is None or max_memory <= 0 else max_memory
+    return max(1, int(budget) // TEXTURE_BUDGET_FRACTION)
+
+
+class _NotRead(ValueError):
+    """A texture satbake refuses to read (outside the scene's folder, not a file, too large)."""
 
 
 class SceneError(SatbakeError):
@@ -262,8 +278,13 @@ def explicit_needs(*, no_diffuse: bool = False) -> SceneNeeds | None:
 # --- reading glTF --------------------------------------------------------------------------------
 
 
-def analyse_scene(path: str | os.PathLike[str]) -> SceneNeeds:
-    """Read a ``.gltf`` or ``.glb`` and decide what its materials need (see the module rules)."""
+def analyse_scene(path: str | os.PathLike[str], *, max_memory: int | None = None) -> SceneNeeds:
+    """Read a ``.gltf`` or ``.glb`` and decide what its materials need (see the module rules).
+
+    Texture files are read only inside the scene file's folder (symlinks resolved), only regular
+    files, opened non-blocking, and only up to :func:`texture_cap` of ``max_memory`` decoded; a
+    texture refused gets a note and its material the full range.
+    """
     import pygltflib
 
     path = Path(path)
@@ -275,7 +296,7 @@ def analyse_scene(path: str | os.PathLike[str]) -> SceneNeeds:
         raise SceneError(f"{path}: not a readable glTF/GLB file: {exc}") from None
     if gltf is None:
         raise SceneError(f"{path}: not a readable glTF/GLB file")
-    reader = _ImageReader(gltf, path)
+    reader = _ImageReader(gltf, path, texture_cap(max_memory))
     uses: dict[int | None, int] = {}
     for mesh in gltf.meshes or []:
         for primitive in mesh.primitives or []:
@@ -290,7 +311,11 @@ def analyse_scene(path: str | os.PathLike[str]) -> SceneNeeds:
         if index is not None and not 0 <= index < len(gltf.materials or []):
             raise SceneError(f"{path}: a primitive uses material {index}, which does not exist")
         material = None if index is None else gltf.materials[index]
-        materials.append(_material_use(material, index, count, reader))
+        try:
+            materials.append(_material_use(material, index, count, reader))
+        except _Malformed as exc:
+            label = getattr(material, "name", "") or f"material {index}"
+            raise SceneError(f"{path}: {label}: malformed: {exc}") from None
     lit = [m for m in materials if not m.unlit]
     ranges = tuple(sorted({r for m in lit for r in m.roughness}))
     diffuse_users = [m for m in lit if m.diffuse]
@@ -314,47 +339,106 @@ def _clamp01(x: float) -> float:
     return min(1.0, max(0.0, float(x)))
 
 
+class _Malformed(ValueError):
+    """A material parameter of the wrong JSON type (:func:`analyse_scene` names the scene)."""
+
+
+def _extension(extensions: Any, name: str) -> dict[str, Any] | None:
+    """The ``name`` extension object of a material, None when absent; not an object: malformed."""
+    value = extensions.get(name)
+    if value is not None and not isinstance(value, dict):
+        raise _Malformed(f"{name} must be a JSON object, not {value!r}")
+    return value
+
+
+def _number(value: Any, default: float, what: str, label: str, notes: list[str]) -> float | None:
+    """A material factor in [0, 1]: ``default`` when absent, None when NaN or infinite (unknown:
+    the caller assumes the safe full range), clamped when outside [0, 1]; both with a note."""
+    if value is None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _Malformed(f"{what} must be a number, not {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        notes.append(f"{label}: {what} is {x}; unknown, assuming the full range [0, 1]")
+        return None
+    if not 0.0 <= x <= 1.0:
+        notes.append(f"{label}: {what} {x:g} is outside [0, 1]; clamped to {_clamp01(x):g}")
+        return _clamp01(x)
+    return x
+
+
+def _scaled(factor: float | None, texture: tuple[float, float]) -> tuple[float, float]:
+    """``factor`` times a texture's range; the full range [0, 1] when the factor is unknown."""
+    return (0.0, 1.0) if factor is None else (factor * texture[0], factor * texture[1])
+
+
 def _material_use(
     material: Any, index: int | None, count: int, reader: _ImageReader
 ) -> MaterialUse:
+    """What one material needs.  Raises :class:`_Malformed` for a value of the wrong JSON type;
+    NaN / infinite factors are unknown (the full range) and out-of-range ones clamped, with a
+    note naming the material."""
     if material is None:
         return MaterialUse(None, "", count, ((1.0, 1.0),), (1.0, 1.0))
     name = material.name or ""
+    label = name or f"material {index}"
     extensions = material.extensions or {}
+    if not isinstance(extensions, dict):
+        raise _Malformed(f"extensions must be a JSON object, not {extensions!r}")
+    for key in extensions:
+        if str(key).startswith("KHR_materials_"):
+            _extension(extensions, key)
     if "KHR_materials_unlit" in extensions:
         return MaterialUse(index, name, count, (), (1.0, 1.0), unlit=True)
     notes: list[str] = []
-    if "KHR_materials_pbrSpecularGlossiness" in extensions:
-        sg = extensions["KHR_materials_pbrSpecularGlossiness"] or {}
-        gloss = _clamp01(sg.get("glossinessFactor", 1.0))
-        lo = 1.0 - gloss
-        rough = (lo, 1.0) if sg.get("specularGlossinessTexture") else (lo, lo)
-        diffuse = any(float(c) > 0 for c in sg.get("diffuseFactor", [1, 1, 1, 1])[:3])
-        return MaterialUse(index, name, count, (rough,), (0.0, 0.0) if diffuse else (1.0, 1.0))
+    sg = _extension(extensions, "KHR_materials_pbrSpecularGlossiness")
+    if sg is not None:
+        what = "KHR_materials_pbrSpecularGlossiness."
+        gloss = _number(sg.get("glossinessFactor"), 1.0, what + "glossinessFactor", label, notes)
+        lo = 0.0 if gloss is None else 1.0 - gloss
+        rough = (lo, 1.0) if sg.get("specularGlossinessTexture") or gloss is None else (lo, lo)
+        colour = sg.get("diffuseFactor", [1, 1, 1, 1])
+        if not isinstance(colour, list) or len(colour) < 3:
+            raise _Malformed(f"{what}diffuseFactor must be a list of 4 numbers, not {colour!r}")
+        channels = [_number(c, 1.0, what + "diffuseFactor", label, notes) for c in colour[:3]]
+        diffuse = any(c is None or c > 0 for c in channels)
+        metallic = (0.0, 0.0) if diffuse else (1.0, 1.0)
+        return MaterialUse(index, name, count, (rough,), metallic, notes=tuple(notes))
     pbr = material.pbrMetallicRoughness
-    roughness_factor = _clamp01(
-        1.0 if pbr is None or pbr.roughnessFactor is None else pbr.roughnessFactor
+    roughness_factor = _number(
+        None if pbr is None else pbr.roughnessFactor, 1.0, "roughnessFactor", label, notes
     )
-    metallic_factor = _clamp01(
-        1.0 if pbr is None or pbr.metallicFactor is None else pbr.metallicFactor
+    metallic_factor = _number(
+        None if pbr is None else pbr.metallicFactor, 1.0, "metallicFactor", label, notes
     )
     g_range, b_range = (1.0, 1.0), (1.0, 1.0)
     texture = None if pbr is None else pbr.metallicRoughnessTexture
     if texture is not None:
         ranges, problem = reader.channel_ranges(texture.index, (1, 2))
         if ranges is None:
-            notes.append(f"{name or f'material {index}'}: {problem}; assuming its full range")
+            notes.append(f"{label}: {problem}; assuming its full range")
             g_range, b_range = (0.0, 1.0), (0.0, 1.0)
         else:
             g_range, b_range = ranges
-    lobes = [(roughness_factor * g_range[0], roughness_factor * g_range[1])]
-    clearcoat = extensions.get("KHR_materials_clearcoat")
-    if clearcoat and float(clearcoat.get("clearcoatFactor", 0.0)) > 0.0:
-        factor = _clamp01(clearcoat.get("clearcoatRoughnessFactor", 0.0))
-        lobes.append(
-            (0.0, factor) if clearcoat.get("clearcoatRoughnessTexture") else (factor, factor)
+    lobes = [_scaled(roughness_factor, g_range)]
+    clearcoat = _extension(extensions, "KHR_materials_clearcoat")
+    if clearcoat:
+        what = "KHR_materials_clearcoat."
+        coat = _number(
+            clearcoat.get("clearcoatFactor"), 0.0, what + "clearcoatFactor", label, notes
         )
-    metallic = (metallic_factor * b_range[0], metallic_factor * b_range[1])
+        if coat is None or coat > 0.0:
+            factor = _number(
+                clearcoat.get("clearcoatRoughnessFactor"),
+                0.0,
+                what + "clearcoatRoughnessFactor",
+                label,
+                notes,
+            )
+            textured = clearcoat.get("clearcoatRoughnessTexture")
+            lobes.append(_scaled(factor, (0.0, 1.0) if textured else (1.0, 1.0)))
+    metallic = _scaled(metallic_factor, b_range)
     rounded = tuple((round(lo, 6), round(hi, 6)) for lo, hi in lobes)
     return MaterialUse(
         index,
@@ -369,9 +453,11 @@ def _material_use(
 class _ImageReader:
     """Texture bytes of a glTF (file URI, data URI or buffer view), read with OpenImageIO."""
 
-    def __init__(self, gltf: Any, path: Path) -> None:
+    def __init__(self, gltf: Any, path: Path, cap: int | None = None) -> None:
         self.gltf = gltf
         self.folder = path.parent
+        self.root = self.folder.resolve()
+        self.cap = texture_cap() if cap is None else cap
         self._cache: dict[tuple[int, tuple[int, ...]], Any] = {}
 
     def channel_ranges(
@@ -394,11 +480,17 @@ class _ImageReader:
         if source is None or not 0 <= source < len(self.gltf.images or []):
             return None, f"texture {texture_index} has no image source this reader knows"
         image = self.gltf.images[source]
+        label = f"image {source}"
+        if image.uri and not image.uri.startswith("data:"):
+            label += f" ({image.uri})"
         try:
             data, suffix = self._image_bytes(image)
+        except _NotRead as exc:
+            return None, f"{label} not read: {exc}"
         except (OSError, ValueError, IndexError) as exc:
-            return None, f"image {source} unreadable ({exc})"
-        return _pixel_ranges(data, suffix, channels)
+            return None, f"{label} unreadable ({exc})"
+        ranges, problem = _pixel_ranges(data, suffix, channels, self.cap)
+        return ranges, (f"{label} {problem}" if problem.startswith("not read") else problem)
 
     def _image_bytes(self, image: Any) -> tuple[bytes, str]:
         suffix = _MIME_SUFFIX.get(image.mimeType or "", "")
@@ -406,9 +498,9 @@ class _ImageReader:
             if image.uri.startswith("data:"):
                 header, _, payload = image.uri.partition(",")
                 mime = header[5:].split(";")[0]
-                return base64.b64decode(payload), _MIME_SUFFIX.get(mime, suffix)
-            file = self.folder / urllib.parse.unquote(image.uri)
-            return file.read_bytes(), file.suffix or suffix
+                return self._data_uri(payload), _MIME_SUFFIX.get(mime, suffix)
+            file = Path(urllib.parse.unquote(image.uri))
+            return self._file_bytes(image.uri), file.suffix or suffix
         if image.bufferView is None:
             raise ValueError("neither uri nor bufferView")
         view = self.gltf.bufferViews[image.bufferView]
@@ -424,14 +516,72 @@ class _ImageReader:
                 raise ValueError(f"buffer {index} has no data")
             return bytes(blob)
         if buffer.uri.startswith("data:"):
-            return base64.b64decode(buffer.uri.partition(",")[2])
-        return (self.folder / urllib.parse.unquote(buffer.uri)).read_bytes()
+            return self._data_uri(buffer.uri.partition(",")[2])
+        return self._file_bytes(buffer.uri)
+
+    def _data_uri(self, payload: str) -> bytes:
+        """A base64 payload, decoded only when its size is within the cap."""
+        if len(payload) // 4 * 3 > self.cap:
+            raise _NotRead(
+                f"data URI of {_size(len(payload) // 4 * 3)} is over the texture cap "
+                f"{_size(self.cap)} (max_memory / {TEXTURE_BUDGET_FRACTION})"
+            )
+        return base64.b64decode(payload)
+
+    def _file_bytes(self, uri: str) -> bytes:
+        """A file URI's bytes: inside the scene's folder, a regular file, within the cap."""
+        target = (self.folder / urllib.parse.unquote(uri)).resolve()
+        if not target.is_relative_to(self.root):
+            raise _NotRead(f"outside the scene's folder {self.root} (resolves to {target})")
+        _regular(os.stat(target).st_mode)
+        flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+        fd = os.open(target, flags | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as handle:
+            info = os.fstat(handle.fileno())
+            _regular(info.st_mode)
+            if info.st_size > self.cap:
+                raise _NotRead(
+                    f"file of {_size(info.st_size)} is over the texture cap "
+                    f"{_size(self.cap)} (max_memory / {TEXTURE_BUDGET_FRACTION})"
+                )
+            data = handle.read(self.cap + 1)
+        if len(data) > self.cap:
+            raise _NotRead(f"file is over the texture cap {_size(self.cap)}")
+        return data
+
+
+def _regular(mode: int) -> None:
+    if not stat.S_ISREG(mode):
+        kind = (
+            "a FIFO"
+            if stat.S_ISFIFO(mode)
+            else "a directory"
+            if stat.S_ISDIR(mode)
+            else "a device"
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "a socket"
+            if stat.S_ISSOCK(mode)
+            else "not a plain file"
+        )
+        raise _NotRead(f"not a regular file ({kind})")
+
+
+def _size(n: int) -> str:
+    for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{n} B"
 
 
 def _pixel_ranges(
-    data: bytes, suffix: str, channels: tuple[int, ...]
+    data: bytes, suffix: str, channels: tuple[int, ...], cap: int | None = None
 ) -> tuple[list[tuple[float, float]] | None, str]:
-    """Value range of each channel of an encoded image (normalised to [0, 1] for integer files)."""
+    """Value range of each channel of an encoded image (normalised to [0, 1] for integer files).
+
+    The header is read first: an image whose float32 pixels (width x height x depth x channels x
+    4 bytes) exceed ``cap`` is not decoded.
+    """
+    cap = texture_cap() if cap is None else cap
     import numpy as np
     import OpenImageIO as oiio
 
@@ -443,12 +593,21 @@ def _pixel_ranges(
             return None, f"not a readable image ({' '.join(oiio.geterror().split())})"
         try:
             spec = inp.spec()
+            width, height, depth, count = spec.width, spec.height, spec.depth, spec.nchannels
+            need = width * height * max(1, depth) * count * 4
+            if width <= 0 or height <= 0 or count <= 0:
+                return None, f"not read: header declares {width}x{height}x{count}"
+            if need > cap:
+                return None, (
+                    f"not read: {width}x{height}x{count} decodes to {_size(need)} of float32, "
+                    f"over the texture cap {_size(cap)} (max_memory / {TEXTURE_BUDGET_FRACTION})"
+                )
             pixels = inp.read_image(oiio.FLOAT)
         finally:
             inp.close()
     if pixels is None:
         return None, "image read failed"
-    array = np.asarray(pixels, dtype=np.float64).reshape(spec.height, spec.width, spec.nchannels)
+    array = np.asarray(pixels, dtype=np.float32).reshape(-1, width, count)
     ranges = []
     for c in channels:
         values = array[..., min(c, spec.nchannels - 1)]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -121,6 +122,7 @@ class Settings:
             raise SettingsError(f"face_size must be in [4, 16384], not {self.face_size}")
         if self.max_width is not None and self.max_width < 1:
             raise SettingsError(f"max_width must be >= 1, not {self.max_width}")
+        self._check_reading()
         self._check_chain()
         unknown = set(self.outputs) - set(OUTPUT_KINDS)
         if unknown:
@@ -131,6 +133,22 @@ class Settings:
                 f"exr_compression must be one of {', '.join(EXR_COMPRESSIONS)}, "
                 f"not {self.exr_compression!r}"
             )
+
+    def _check_reading(self) -> None:
+        """Reading and face settings, checked here so a bad value is a usage error (exit 2)
+        before any probe is read, not a failure of every bake."""
+        for name, low, high in (("padding", 0, 16384), ("supersample", 1, 64)):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not low <= value <= high):
+                raise SettingsError(f"{name} must be in [{low}, {high}], not {value}")
+        if isinstance(self.max_memory, bool) or not self.max_memory > 0:
+            raise SettingsError(
+                f"max_memory must be a positive size like 4G, not {self.max_memory}"
+            )
+        ocio = self.ocio_config
+        if "://" not in ocio and not os.path.isfile(ocio):
+            what = "a folder, not a config file" if os.path.isdir(ocio) else "no such file"
+            raise SettingsError(f"ocio_config {ocio}: {what}")
 
     def _check_chain(self) -> None:
         if self.lobe not in CHAIN_LOBES:

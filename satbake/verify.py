@@ -76,10 +76,37 @@ def _groups(manifest: dict[str, Any]) -> list[list[dict[str, Any]]]:
 
 
 def _read(folder: Path, entries: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """The faces of one output file; a file that is unreadable, lacks a face the manifest lists
+    or one of the wrong shape is a :class:`~satbake.errors.ProbeError` naming it (exit 3)."""
+    from satbake.cube import CUBE_FACE_NAMES
+    from satbake.errors import ProbeError
     from satbake.writers import read_exr_parts
 
-    parts = read_exr_parts(folder / entries[0]["path"])
-    return {e["face"]: np.asarray(parts[e["part"]][0], dtype=np.float64) for e in entries}
+    path = folder / entries[0]["path"]
+    try:
+        parts = read_exr_parts(path)
+    except Exception as exc:  # OpenEXR raises bare exceptions of several kinds on a bad file
+        raise ProbeError(path, f"cannot read this output: {_one_line(exc)}") from None
+    entry = entries[0]
+    size, padding = int(entry["size"]), int(entry.get("padding", 0))
+    dual = entry["layout"] == "dual-paraboloid"
+    side = size + 2 * padding if dual else size
+    faces: dict[str, np.ndarray] = {}
+    for e in entries:
+        if e["part"] not in parts:
+            raise ProbeError(path, f"damaged: no part {e['part']!r} (it has {sorted(parts)})")
+        faces[e["face"]] = np.asarray(parts[e["part"]][0], dtype=np.float64)
+        if faces[e["face"]].shape != (side, side, 3):
+            shape = "x".join(map(str, faces[e["face"]].shape))
+            raise ProbeError(path, f"damaged: part {e['part']!r} is {shape}, not {side}x{side}x3")
+    missing = [n for n in (pb.FACE_NAMES if dual else CUBE_FACE_NAMES) if n not in faces]
+    if missing:
+        raise ProbeError(path, f"damaged: the manifest lists no {', '.join(missing)} face")
+    return faces
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _dp_sample(

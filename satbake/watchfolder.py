@@ -49,7 +49,7 @@ from typing import IO, Any
 from satbake import __version__
 from satbake.batch import PROBE_SUFFIXES, BakeResult, Job, WorkerPool, estimate_memory
 from satbake.cache import CACHE_DIRNAME, output_settings
-from satbake.errors import SatbakeError, SettingsError
+from satbake.errors import ProbeError, SatbakeError, SettingsError
 from satbake.settings import Settings
 
 __all__ = ["EventLog", "WatchOptions", "Watcher", "sanitise"]
@@ -183,9 +183,18 @@ class _State:
 
     def __init__(self, path: Path) -> None:
         self.db = sqlite3.connect(path, isolation_level=None, timeout=30)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")
-        self.db.executescript(self.SCHEMA)
+        try:
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            check = self.db.execute("PRAGMA quick_check").fetchone()
+            if check is None or check[0] != "ok":
+                raise sqlite3.DatabaseError(str(check and check[0]))
+            self.db.executescript(self.SCHEMA)
+        except sqlite3.DatabaseError as exc:  # garbled: say so once, not a traceback
+            self.db.close()
+            raise ProbeError(
+                path, f"damaged state database ({exc}); move it aside to start afresh"
+            ) from None
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
@@ -256,7 +265,13 @@ class Watcher:
             cache_dir = self.options.cache_dir or str(self.out / CACHE_DIRNAME)
         self._cache_dir = cache_dir
         self._acquire()
-        self.state = _State(self.out / STATE_NAME)
+        try:
+            self.state = _State(self.out / STATE_NAME)
+        except BaseException:  # a damaged state database: let go of OUT again
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+            raise
         self.pool = WorkerPool(
             self.options.jobs, settings.max_memory, "json", on_done=self.wake.set
         )

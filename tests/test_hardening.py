@@ -675,3 +675,486 @@ def test_cache4_hashing_a_typical_bake_is_cheap(tmp_path):
     elapsed = _cache4_time.perf_counter() - start
     assert elapsed < 1.0, f"40 MB hashed in {elapsed:.3f} s"
     print(f"\nsha256 of 40 MB in 8 files: {elapsed * 1e3:.0f} ms ({40 / elapsed:.0f} MB/s)")
+
+
+# --- issue #14 item 8: scene texture reads confined, non-blocking, size-capped (satbake.scene) ---
+
+_TEX8_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1", "--json"]
+
+
+def _tex8_png(path: Path, g: float, b: float) -> Path:
+    """An 8x8 RGB8 metallic-roughness PNG: G (roughness) = g, B (metallic) = b everywhere."""
+    from tests.probes import write_image
+
+    pixels = np.empty((8, 8, 3), np.float32)
+    pixels[..., 0], pixels[..., 1], pixels[..., 2] = 1.0, g, b
+    return write_image(path, pixels, "uint8")
+
+
+def _tex8_huge_png(path: Path, size: int) -> Path:
+    """A PNG of a few hundred bytes whose header declares size x size RGBA8."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+        return struct.pack(">I", len(data)) + kind + data + crc
+
+    header = struct.pack(">IIBBBBB", size, size, 8, 6, 0, 0, 0)
+    rows = zlib.compress(b"\0" * (1 + 4 * size) * 4)
+    data = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", rows)
+    path.write_bytes(data + chunk(b"IEND", b""))
+    return path
+
+
+def _tex8_scene(folder: Path, uri: str | None = None) -> Path:
+    """folder/level.gltf: one metal (roughness 0.5, metallic 1) with a texture beside it
+    (G 0.4, B 1: it reads as roughness 0.2, no diffuse); ``uri`` replaces the texture's URI."""
+    from tests.scenes import Mat, build_scene
+
+    folder.mkdir(parents=True, exist_ok=True)
+    texture = _tex8_png(folder.parent / f"{folder.name}-src.png", 0.4, 1.0)
+    path = build_scene(folder / "level.gltf", [Mat("metal", 0.5, 1.0, texture=texture)])
+    if uri is not None:
+        gltf = json.loads(path.read_text())
+        gltf["images"][0]["uri"] = uri
+        path.write_text(json.dumps(gltf))
+    return path
+
+
+def _tex8_bake(
+    tmp: Path, scene: Path, *extra: str
+) -> tuple[subprocess.CompletedProcess[str], float]:
+    import time
+
+    from tests.probes import write_image
+
+    tmp.mkdir(parents=True, exist_ok=True)
+    probe = write_image(tmp / "sky.exr", np.full((8, 16, 3), 0.5, np.float32))
+    exe = Path(sys.executable).with_name("satbake")
+    args = [str(exe), "bake", str(probe), "-o", str(tmp / "out"), "--scene", str(scene)]
+    start = time.monotonic()
+    run = subprocess.run([*args, *_TEX8_BAKE, *extra], capture_output=True, text=True, timeout=60)
+    return run, time.monotonic() - start
+
+
+def _tex8_refused(tmp: Path, scene: Path, uri: str, why: str, *extra: str) -> None:
+    """The bake succeeds; one note names the texture and why; the material gets its full range."""
+    run, seconds = _tex8_bake(tmp, scene, *extra)
+    assert run.returncode == 0, run.stderr
+    assert seconds < 60
+    result = json.loads(run.stdout)
+    assert result["results"][0]["ok"] and (tmp / "out" / "sky" / "manifest.json").is_file()
+    info = result["scene"]
+    assert info["roughness"] == [[0.0, 0.5]] and info["diffuse"] is True, info
+    (note,) = [n for n in info["notes"] if "not read" in n]
+    assert uri in note and why in note and "full range" in note, note
+    lines = [line for line in run.stderr.splitlines() if "not read" in line]
+    assert len(lines) == 1 and lines[0].startswith("satbake: note: ") and uri in lines[0], lines
+
+
+def test_tex8_a_texture_beside_the_scene_is_still_read(tmp_path):
+    """#14.8: a texture inside the scene's folder (a subfolder too) is read as before."""
+    scene = _tex8_scene(tmp_path / "scene")
+    run, _ = _tex8_bake(tmp_path, scene)
+    assert run.returncode == 0, run.stderr
+    info = json.loads(run.stdout)["scene"]
+    assert info["roughness"] == [[round(0.5 * round(0.4 * 255) / 255, 6)] * 2], info
+    assert info["diffuse"] is False and info["notes"] == [], info
+    assert "note" not in run.stderr
+    (tmp_path / "scene" / "tex").mkdir()
+    _tex8_png(tmp_path / "scene" / "tex" / "mr.png", 0.4, 1.0)
+    scene = _tex8_scene(tmp_path / "scene", "tex/mr.png")
+    from satbake.scene import analyse_scene
+
+    needs = analyse_scene(scene)
+    assert needs.notes == () and needs.diffuse is False, needs.notes
+
+
+def test_tex8_a_relative_path_outside_the_folder_is_not_read(tmp_path):
+    """#14.8: `../outside.png` (a readable PNG) is not read: note, full range, the bake goes on."""
+    _tex8_png(tmp_path / "outside.png", 0.4, 1.0)
+    scene = _tex8_scene(tmp_path / "scene", "../outside.png")
+    _tex8_refused(tmp_path, scene, "../outside.png", "outside the scene's folder")
+
+
+def test_tex8_an_absolute_path_is_not_read(tmp_path):
+    """#14.8: absolute URIs (a PNG elsewhere, /etc/passwd, /dev/zero) are not read."""
+    outside = _tex8_png(tmp_path / "outside.png", 0.4, 1.0)
+    for i, uri in enumerate([str(outside), "/etc/passwd", "/dev/zero"]):
+        scene = _tex8_scene(tmp_path / f"scene{i}", uri)
+        _tex8_refused(tmp_path / f"run{i}", scene, uri, "outside the scene's folder")
+
+
+def test_tex8_a_symlink_that_escapes_the_folder_is_not_read(tmp_path):
+    """#14.8: a link in the folder to a file (or /dev/zero) outside it is resolved and refused."""
+    outside = _tex8_png(tmp_path / "outside.png", 0.4, 1.0)
+    for i, target in enumerate([outside, Path("/dev/zero")]):
+        scene = _tex8_scene(tmp_path / f"scene{i}", "link.png")
+        (scene.parent / "link.png").symlink_to(target)
+        _tex8_refused(tmp_path / f"run{i}", scene, "link.png", "outside the scene's folder")
+    # a link that stays inside the folder is followed
+    scene = _tex8_scene(tmp_path / "inside", "link.png")
+    (scene.parent / "link.png").symlink_to(scene.parent / "level_mr0.png")
+    from satbake.scene import analyse_scene
+
+    assert analyse_scene(scene).notes == ()
+
+
+def test_tex8_a_fifo_texture_never_hangs(tmp_path):
+    """#14.8: a FIFO inside the folder is refused by stat before any open (60 s bound)."""
+    scene = _tex8_scene(tmp_path / "scene", "pipe.png")
+    os.mkfifo(scene.parent / "pipe.png")
+    _tex8_refused(tmp_path, scene, "pipe.png", "not a regular file (a FIFO)")
+
+
+def test_tex8_a_huge_declared_size_is_refused_from_the_header(tmp_path):
+    """#14.8: a tiny PNG declaring 8192x8192 RGBA (1 GiB of float32) is not decoded under
+    --max-memory 256M (cap 64 MiB); 12000x12000 (2.1 GiB) is refused at the default 4G (cap
+    1 GiB). (OpenImageIO itself rejects PNG headers of 1 GiB or more of 8-bit pixels.)"""
+    scene = _tex8_scene(tmp_path / "a", "huge.png")
+    huge = _tex8_huge_png(scene.parent / "huge.png", 8192)
+    assert huge.stat().st_size < 64 << 10
+    _tex8_refused(
+        tmp_path / "r1", scene, "huge.png", "over the texture cap", "--max-memory", "256M"
+    )
+    scene = _tex8_scene(tmp_path / "b", "huge.png")
+    _tex8_huge_png(scene.parent / "huge.png", 12000)
+    _tex8_refused(tmp_path / "r2", scene, "huge.png", "over the texture cap")
+
+
+def test_tex8_the_cap_follows_the_memory_budget_and_bounds_data_uris(tmp_path):
+    """#14.8: cap = max_memory / 4 (4G default); a data URI over it is not decoded."""
+    import base64
+
+    from satbake.scene import analyse_scene, texture_cap
+
+    assert texture_cap() == texture_cap(None) == 1 << 30
+    assert texture_cap(256 << 20) == 64 << 20
+    png = _tex8_png(tmp_path / "t.png", 0.4, 1.0).read_bytes()
+    scene = _tex8_scene(tmp_path / "s", "data:image/png;base64," + base64.b64encode(png).decode())
+    assert analyse_scene(scene).notes == ()  # an 8x8 data URI within the cap is read
+    needs = analyse_scene(scene, max_memory=4 * 100)  # cap 100 B: the URI's payload is over it
+    (note,) = needs.notes
+    assert "data URI" in note and "over the texture cap" in note and needs.diffuse, note
+    needs = analyse_scene(scene, max_memory=4 * 1000)  # the payload fits, 8x8x3x4 = 768 B fits
+    assert needs.notes == ()
+    needs = analyse_scene(scene, max_memory=4 * 700)  # the bytes fit, the decode does not
+    (note,) = needs.notes
+    assert "8x8x3 decodes to 768 B" in note, note
+
+
+def test_tex8_a_buffer_uri_outside_the_folder_is_not_read(tmp_path):
+    """#14.8: an image in a buffer view of a buffer whose URI is `../outside.bin` is refused."""
+    from satbake.scene import analyse_scene
+
+    data = _tex8_png(tmp_path / "outside.png", 0.4, 1.0).read_bytes()
+    (tmp_path / "outside.bin").write_bytes(data)
+    scene = _tex8_scene(tmp_path / "s")
+    gltf = json.loads(scene.read_text())
+    gltf["buffers"].append({"uri": "../outside.bin", "byteLength": len(data)})
+    gltf["bufferViews"].append({"buffer": 1, "byteOffset": 0, "byteLength": len(data)})
+    gltf["images"][0] = {"bufferView": len(gltf["bufferViews"]) - 1, "mimeType": "image/png"}
+    scene.write_text(json.dumps(gltf))
+    needs = analyse_scene(scene)
+    (note,) = needs.notes
+    assert "not read" in note and "outside the scene's folder" in note and needs.diffuse, note
+
+
+# --- issue #14 items 9 and 5: one-line errors at parse time; NaN material factors ---------------
+
+import math as _h9_math  # noqa: E402
+
+import pytest as _h9_pytest  # noqa: E402
+from satbake_cli import main as _h9_main  # noqa: E402
+
+from satbake.scene import analyse_scene as _h9_analyse  # noqa: E402
+from satbake.settings import Settings as _H9Settings  # noqa: E402
+
+_H9_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1"]
+
+
+def _h9_probe(folder: Path) -> Path:
+    from tests.probes import write_image
+
+    return write_image(folder / "sky.exr", np.full((8, 16, 3), 1.0, np.float32))
+
+
+def _h9_run(capsys, *args: str) -> tuple[int, str]:
+    """``satbake ARGS`` in process: (exit code, its one error line); fails on a traceback."""
+    code = _h9_main(list(args))
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    errors = [line for line in err.splitlines() if line.startswith("satbake: error:")]
+    assert len(errors) == 1, err
+    return code, errors[0]
+
+
+def _h9_bake(capsys, tmp_path: Path, *extra: str) -> tuple[int, str]:
+    out = tmp_path / "out"
+    code, line = _h9_run(
+        capsys, "bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, *extra
+    )
+    return code, line
+
+
+@_h9_pytest.mark.parametrize(
+    "flags, named",
+    [
+        (["--ocio-config", "/missing/config.ocio"], "/missing/config.ocio"),
+        (["--padding", "-1"], "padding"),
+        (["--padding", "99999"], "padding"),
+        (["--supersample", "0"], "supersample"),
+        (["--max-memory", "0"], "max_memory"),
+        (["--max-memory=-5G"], "max_memory"),
+    ],
+)
+def test_h9_bad_setting_flags_exit_2_before_any_bake(tmp_path, capsys, flags, named):
+    """#14.9: a bad flag is one line naming the setting, exit 2, and nothing is baked."""
+    code, line = _h9_bake(capsys, tmp_path, "--no-config", *flags)
+    assert code == 2 and named in line, line
+    assert not (tmp_path / "out").exists()
+
+
+def test_h9_ocio_config_folder_is_a_usage_error(tmp_path, capsys):
+    """#14.9: ``--ocio-config`` naming a folder: exit 2, the path named."""
+    code, line = _h9_bake(capsys, tmp_path, "--no-config", "--ocio-config", str(tmp_path))
+    assert code == 2 and str(tmp_path) in line and "folder" in line, line
+
+
+def test_h9_plan_cache_variable_not_an_integer_exits_2(tmp_path, capsys, monkeypatch):
+    """#14.9: ``SATBAKE_PLAN_CACHE_MIB=abc``: exit 2 naming the variable, nothing baked."""
+    monkeypatch.setenv("SATBAKE_PLAN_CACHE_MIB", "abc")
+    code, line = _h9_bake(capsys, tmp_path, "--no-config")
+    assert code == 2 and "SATBAKE_PLAN_CACHE_MIB" in line and "'abc'" in line, line
+    assert not (tmp_path / "out").exists()
+
+
+@_h9_pytest.mark.parametrize("found", ["--config", "discovered"])
+def test_h9_binary_garbage_config_file_exits_2_naming_it(tmp_path, capsys, monkeypatch, found):
+    """#14.9: a binary-garbage satbake.toml (given or found from the cwd): exit 2, file named."""
+    config = tmp_path / "satbake.toml"
+    config.write_bytes(bytes(range(128, 256)) * 3 + b"\x00\xff\xfe")
+    monkeypatch.chdir(tmp_path)
+    extra = ["--config", str(config)] if found == "--config" else []
+    code, line = _h9_bake(capsys, tmp_path, *extra)
+    assert code == 2 and "satbake.toml" in line and "TOML" in line, line
+    assert not (tmp_path / "out").exists()
+
+
+@_h9_pytest.mark.parametrize("value", ["0", '"-5G"', '"0M"', "-1"])
+def test_h9_nonpositive_max_memory_in_a_config_file_exits_2(tmp_path, capsys, value):
+    """#14.9: ``max_memory = 0`` / ``-5G``: exit 2 naming the setting and file, not exit 3."""
+    config = tmp_path / "bad.toml"
+    config.write_text(f"max_memory = {value}\n")
+    code, line = _h9_bake(capsys, tmp_path, "--config", str(config))
+    assert code == 2 and "max_memory" in line and "bad.toml" in line, line
+    assert not (tmp_path / "out").exists()
+
+
+def test_h9_nonpositive_max_memory_from_the_environment_exits_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("SATBAKE_MAX_MEMORY", "0")
+    code, line = _h9_bake(capsys, tmp_path, "--no-config")
+    assert code == 2 and "max_memory" in line, line
+
+
+def test_h9_settings_api_rejects_the_same_values():
+    """#14.9: the check lives in Settings, so the API and the daemon refuse them too."""
+    from satbake.errors import SettingsError
+
+    for bad in ({"padding": -1}, {"supersample": 0}, {"max_memory": 0}, {"max_memory": -5}):
+        with _h9_pytest.raises(SettingsError):
+            _H9Settings(**bad)
+    with _h9_pytest.raises(SettingsError, match="ocio_config"):
+        _H9Settings(ocio_config="/missing/config.ocio")
+    assert _H9Settings(padding=0, supersample=1).padding == 0
+
+
+@_h9_pytest.mark.parametrize("cache", [[], ["--no-cache"]])
+@_h9_pytest.mark.parametrize("below", [False, True])
+def test_h9_out_is_an_existing_file_exits_5(tmp_path, capsys, cache, below):
+    """#14.9: OUT (or a folder above it) is a file: exit 5 naming it, with or without the cache;
+    the file is left as it was."""
+    blocker = tmp_path / "taken"
+    blocker.write_bytes(b"not a folder")
+    out = blocker / "sub" if below else blocker
+    code, line = _h9_run(
+        capsys, "bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, "--no-config", *cache
+    )
+    assert code == 5 and str(out) in line and "not a folder" in line, line
+    assert blocker.read_bytes() == b"not a folder"
+
+
+def _h9_scene(path: Path, material: str) -> Path:
+    """A material library (no meshes: every material counts) holding one material's JSON."""
+    path.write_text('{"asset": {"version": "2.0"}, "materials": [' + material + "]}")
+    return path
+
+
+@_h9_pytest.mark.parametrize(
+    "extensions",
+    [
+        '{"KHR_materials_clearcoat": 5}',
+        '{"KHR_materials_clearcoat": {"clearcoatFactor": "a lot"}}',
+        '{"KHR_materials_clearcoat": {"clearcoatFactor": 1, "clearcoatRoughnessFactor": [1]}}',
+        '{"KHR_materials_pbrSpecularGlossiness": [1]}',
+        '{"KHR_materials_pbrSpecularGlossiness": {"glossinessFactor": "x"}}',
+        '{"KHR_materials_pbrSpecularGlossiness": {"diffuseFactor": 3}}',
+        '{"KHR_materials_pbrSpecularGlossiness": {"diffuseFactor": ["r", "g", "b", 1]}}',
+        '{"KHR_materials_unlit": "yes"}',
+    ],
+)
+def test_h9_malformed_material_extension_exits_3_naming_the_scene(tmp_path, capsys, extensions):
+    """#14.9: a malformed ``KHR_materials_*`` extension: exit 3, the scene and material named."""
+    scene = _h9_scene(tmp_path / "bad.gltf", '{"name": "chrome", "extensions": ' + extensions + "}")
+    code, line = _h9_bake(capsys, tmp_path, "--no-config", "--scene", str(scene))
+    assert code == 3 and str(scene) in line and "chrome" in line and "KHR_materials_" in line
+    assert not (tmp_path / "out").exists()
+
+
+def _h9_baked_chain(tmp_path: Path) -> Path:
+    out = tmp_path / "out"
+    args = ["bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, "--no-config", "-q"]
+    args += ["--outputs", "faces,chain", "--chain-layouts", "dual-paraboloid", "--levels", "2"]
+    assert _h9_main([*args, "--format", "exr"]) == 0
+    return out / "sky"
+
+
+@_h9_pytest.mark.parametrize("damage", ["truncate", "garbage", "one part", "wrong size"])
+def test_h9_verify_on_a_damaged_chain_file_exits_3_naming_it(tmp_path, capsys, damage):
+    """#14.9: ``satbake verify`` on a damaged chain file (was ``KeyError: 'back'``): exit 3."""
+    import OpenEXR
+
+    out = _h9_baked_chain(tmp_path)
+    chain = out / "chain_ggx_01_dp.exr"
+    if damage == "truncate":
+        chain.write_bytes(chain.read_bytes()[:500])
+    elif damage == "garbage":
+        chain.write_bytes(b"\x76\x2f\x31\x01" + bytes(range(256)) * 4)
+    else:
+        from satbake.writers import read_exr_parts
+
+        front = read_exr_parts(chain)["front"][0].astype(np.float32)
+        side = front.shape[0]
+        if damage == "wrong size":
+            front = np.ascontiguousarray(front[: side // 2, : side // 2])
+        channels = {c: np.ascontiguousarray(front[..., i]) for i, c in enumerate("RGB")}
+        if damage == "one part":
+            OpenEXR.File({"name": "front"}, channels).write(str(chain))
+        else:
+            parts = [OpenEXR.Part({"name": n}, channels) for n in ("front", "back")]
+            OpenEXR.File(parts).write(str(chain))
+    code, line = _h9_run(capsys, "verify", str(out), "--samples", "8")
+    assert code == 3 and str(chain) in line, line
+
+
+def test_h9_verify_still_passes_on_an_intact_bake(tmp_path, capsys):
+    out = _h9_baked_chain(tmp_path)
+    assert _h9_main(["verify", str(out), "--samples", "8"]) == 0
+    assert "error" not in capsys.readouterr().err
+
+
+# item 5: NaN / infinite / out-of-range material factors
+
+
+@_h9_pytest.mark.parametrize("value", ["NaN", "Infinity", "-Infinity"])
+def test_h5_unknown_roughness_keeps_every_chain_level_with_a_note(tmp_path, value):
+    """#14.5: roughness NaN / inf is unknown: the full range [0, 1] (no level skipped), a note."""
+    material = '{"name": "brass", "pbrMetallicRoughness": {"roughnessFactor": ' + value + "}}"
+    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    assert needs.roughness == ((0.0, 1.0),)
+    assert any("brass" in n and "roughnessFactor" in n and "unknown" in n for n in needs.notes)
+    settings, skipped = needs.apply(_H9Settings())
+    assert not [s for s in skipped if s["what"].startswith("chain")], skipped
+    assert settings.roughness is None  # every level of the default 6 kept
+
+
+@_h9_pytest.mark.parametrize("value, clamped", [("-1", 0.0), ("5", 1.0), ("1e300", 1.0)])
+def test_h5_out_of_range_roughness_is_clamped_with_a_note(tmp_path, value, clamped):
+    material = '{"name": "brass", "pbrMetallicRoughness": {"roughnessFactor": ' + value + "}}"
+    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    assert needs.roughness == ((clamped, clamped),)
+    (note,) = [n for n in needs.notes if "roughnessFactor" in n]
+    assert "brass" in note and "clamped" in note, note
+
+
+@_h9_pytest.mark.parametrize(
+    "material",
+    [
+        '{"name": "m", "pbrMetallicRoughness": {"metallicFactor": NaN}}',
+        '{"name": "m", "extensions": {"KHR_materials_pbrSpecularGlossiness": '
+        '{"diffuseFactor": [0, NaN, 0, 1]}}}',
+    ],
+)
+def test_h5_unknown_metallic_or_diffuse_keeps_diffuse_outputs(tmp_path, material):
+    """#14.5: NaN metallic / diffuse colour is unknown: diffuse lighting kept, with a note."""
+    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    assert needs.diffuse is True
+    assert any("m:" in n and "unknown" in n for n in needs.notes), needs.notes
+
+
+@_h9_pytest.mark.parametrize(
+    "extension, lobe",
+    [
+        (
+            '"KHR_materials_clearcoat": {"clearcoatFactor": 1, "clearcoatRoughnessFactor": NaN}',
+            (0.0, 1.0),
+        ),
+        # an unknown coat factor keeps the coat (its roughness, 0 by default, is known)
+        ('"KHR_materials_clearcoat": {"clearcoatFactor": NaN}', (0.0, 0.0)),
+        ('"KHR_materials_pbrSpecularGlossiness": {"glossinessFactor": NaN}', (0.0, 1.0)),
+    ],
+)
+def test_h5_unknown_extension_factors_take_the_safe_range(tmp_path, extension, lobe):
+    """#14.5: NaN in an extension's factor: the safe choice (full range, coat kept), a note."""
+    material = '{"name": "coat", "extensions": {' + extension + "}}"
+    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    assert lobe in needs.roughness, needs.roughness
+    assert any("coat" in n and "unknown" in n for n in needs.notes), needs.notes
+
+
+def test_h5_cli_prints_the_note_and_bakes_every_level(tmp_path, capsys):
+    """#14.5 end to end: the note is on stderr naming the material; no chain level skipped."""
+    material = '{"name": "brass", "pbrMetallicRoughness": {"roughnessFactor": NaN}}'
+    scene = _h9_scene(tmp_path / "s.gltf", material)
+    out = tmp_path / "out"
+    args = ["bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, "--no-config"]
+    args += ["--scene", str(scene), "--outputs", "faces,chain", "--levels", "3", "--format", "exr"]
+    assert _h9_main(args) == 0
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert any(
+        "note" in line and "brass" in line and "unknown" in line for line in err.splitlines()
+    )
+    manifest = json.loads((out / "sky" / "manifest.json").read_text())
+    levels = sorted({e["roughness"] for e in manifest["files"] if e["role"] == "chain"})
+    assert levels == [0.0, 0.5, 1.0]
+    assert not _h9_math.isnan(sum(levels))
+
+
+@_h9_pytest.mark.parametrize("garble", ["random", "header kept", "pages"])
+def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble):
+    """#14.9: a garbled daemon state database: exit 3, one line naming it, OUT not locked after."""
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    inbox.mkdir()
+    _h9_probe(inbox)
+    exe = Path(sys.executable).with_name("satbake")
+    args = [str(exe), "watch", str(inbox), "-o", str(out), "--once", "--settle", "0"]
+    args += ["--no-config", "--face-size", "16", "--orders", "1", "--backend", "cpu"]
+    state = out / ".satbake-state.sqlite"
+    rng = np.random.default_rng(9)
+    if garble == "pages":
+        first = subprocess.run(args, capture_output=True, text=True, timeout=60)
+        assert first.returncode == 0, first.stderr
+        data = bytearray(state.read_bytes())
+        data[1024:] = b"\xab" * (len(data) - 1024)
+        state.write_bytes(bytes(data))
+    else:
+        out.mkdir()
+        head = b"SQLite format 3\x00" if garble == "header kept" else b""
+        state.write_bytes(head + rng.bytes(4096))
+    run = subprocess.run(args, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 3, run.stderr
+    assert "Traceback" not in run.stderr
+    (line,) = [x for x in run.stderr.splitlines() if "error" in x]
+    assert str(state) in line and "damaged state database" in line, line

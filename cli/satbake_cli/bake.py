@@ -284,11 +284,15 @@ def _destinations(probes: list[Path], out: Path) -> list[Path]:
     return destinations(probes, out)
 
 
-def needs_from_args(args: argparse.Namespace) -> Any:
-    """The :class:`satbake.scene.SceneNeeds` of ``--scene`` and ``--no-diffuse`` (or None)."""
+def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> Any:
+    """The :class:`satbake.scene.SceneNeeds` of ``--scene`` and ``--no-diffuse`` (or None).
+
+    Scene textures are read within ``max_memory`` (``satbake.scene.texture_cap``).
+    """
     from satbake.scene import analyse_scene, explicit_needs
 
-    needs = analyse_scene(args.scene) if getattr(args, "scene", None) else None
+    scene = getattr(args, "scene", None)
+    needs = analyse_scene(scene, max_memory=max_memory) if scene else None
     flags = explicit_needs(no_diffuse=getattr(args, "no_diffuse", False))
     if needs is not None and flags is not None:
         return needs.combine(flags)
@@ -301,7 +305,10 @@ def run(args: argparse.Namespace) -> int:
 
     config = config_from_args(args, jobs=args.jobs, cache_dir=args.cache_dir)
     settings, options = config.settings, config.options
-    needs = needs_from_args(args)
+    needs = needs_from_args(args, settings.max_memory)
+    if needs is not None and not args.quiet:
+        for note in needs.notes:  # a texture not read and why, a material library...
+            print(f"satbake: note: {args.scene}: {note}", file=sys.stderr)
     probes, unmatched = batch.expand_inputs(args.probes)
     cache_dir = None
     if options.cache and not args.no_cache:

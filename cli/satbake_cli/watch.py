@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     library.handlers[:] = [log.handler()]
     library.setLevel(logging.WARNING)
     library.propagate = False
-    needs = needs_from_args(args)
+    needs = needs_from_args(args, config.settings.max_memory)
     watcher = Watcher(args.inbox, args.out, config.settings, options, needs=needs, log=log)
     stops = {"count": 0}
 
