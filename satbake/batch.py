@@ -54,6 +54,7 @@ __all__ = [
     "destinations",
     "estimate_memory",
     "expand_inputs",
+    "outside_outputs",
     "overall_exit_code",
     "run_job",
 ]
@@ -149,6 +150,36 @@ def expand_inputs(patterns: Iterable[str | os.PathLike[str]]) -> tuple[list[str]
         else:
             found.append(text)
     return list(dict.fromkeys(found)), unmatched
+
+
+def outside_outputs(
+    probes: Sequence[str],
+    out: str | os.PathLike[str],
+    cache_dir: str | os.PathLike[str] | None = None,
+) -> tuple[list[str], list[str]]:
+    """(probes to bake, probes skipped as satbake's own files).
+
+    An input inside ``cache_dir``, or inside a folder of ``out`` that satbake made (a result
+    folder, one holding ``manifest.json``; a hidden one: staging, cache, the daemon's work) is
+    skipped: a recursive glob over a tree that holds OUT would otherwise bake satbake's outputs.
+    Other inputs under ``out`` (``-o .`` with probes in subfolders) are kept.  Paths are
+    compared resolved (links followed), so ``..`` or a link cannot hide one.
+    """
+    root = Path(os.path.realpath(out))
+    cache = None if cache_dir is None else Path(os.path.realpath(cache_dir))
+    kept: list[str] = []
+    skipped: list[str] = []
+    for probe in probes:
+        real = Path(os.path.realpath(probe))
+        parts = real.relative_to(root).parts if real.is_relative_to(root) else ()
+        inside = len(parts) > 1 and (
+            parts[0].startswith(".") or (root / parts[0] / "manifest.json").is_file()
+        )
+        if inside or (cache is not None and real.is_relative_to(cache)):
+            skipped.append(probe)
+        else:
+            kept.append(probe)
+    return kept, skipped
 
 
 def _not_folder(path: str | os.PathLike[str]) -> bool:

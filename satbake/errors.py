@@ -39,6 +39,12 @@ class BackendUnavailable(SatbakeError):
     exit_code = 4
 
 
+class OutputBusy(SatbakeError):
+    """A running ``satbake watch`` owns the OUT folder a ``satbake bake`` was asked to use."""
+
+    exit_code = 7
+
+
 class OutputError(SatbakeError):
     """An output could not be written (disk full, permissions); nothing partial is left."""
 

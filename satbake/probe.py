@@ -295,6 +295,7 @@ def load_probe(
     with _opened(paths, layer) as headers:
         _check_budget(headers, max_bytes)
         kind = _probe_projection(projection, headers)
+        _check_minimum_size(kind, headers)
         ldr = any([_check_ldr(h, allow_ldr) for h in headers])
         source = (
             _Colour("input_colorspace", requested, None)
@@ -323,7 +324,7 @@ def load_probe(
         _log.warning(
             "%s: no colour space in the file's metadata; assuming %r", paths[0], source.name
         )
-    return Probe(
+    probe = Probe(
         path=pattern or paths[0],
         projection="strip-v" if kind == "exr-cube" else kind,
         pixels=_arrange(kind, stack),
@@ -338,6 +339,41 @@ def load_probe(
         colour_source=source.source,
         chromaticities=source.chromaticities,
         colour_matrix=None if matrix is None else _rows(matrix),
+    )
+    _warn_absurd_texel(probe, paths)
+    return probe
+
+
+ABSURD_VALUE = 1e20  # a texel channel above this holding ...
+ABSURD_SHARE = 0.5  # ... more than this share of the probe's energy is warned about
+
+
+def _warn_absurd_texel(probe: Probe, paths: Sequence[Path]) -> None:
+    """Warn (not refuse: HDR suns are real) when one texel over :data:`ABSURD_VALUE` holds more
+    than :data:`ABSURD_SHARE` of the probe's solid-angle-weighted energy: a corrupt texel would
+    otherwise scale every output by orders of magnitude without a word."""
+    pixels = probe.pixels
+    if pixels.size == 0 or float(pixels.max()) <= ABSURD_VALUE:
+        return
+    images = pixels.reshape((-1, *pixels.shape[-3:]))
+    weights = _solid_angles(probe.projection, pixels.shape)
+    energy = images.astype(np.float64).sum(axis=-1) * weights
+    total = float(energy.sum())
+    index = int(np.argmax(energy))
+    if not total > 0.0 or energy.ravel()[index] <= ABSURD_SHARE * total:
+        return
+    image, y, x = (int(i) for i in np.unravel_index(index, energy.shape))
+    face = f", face {image}" if energy.shape[0] > 1 else ""
+    path = paths[image] if len(paths) == energy.shape[0] else paths[0]
+    _log.warning(
+        "%s: texel (x=%d, y=%d%s) = %.3g holds %.0f %% of the probe's energy; a corrupt value? "
+        "every output scales with it",
+        path,
+        x,
+        y,
+        face,
+        float(images[image, y, x].max()),
+        100.0 * float(energy.ravel()[index]) / total,
     )
 
 
@@ -513,14 +549,14 @@ def _select_channels(
             found = rgb(names)
             if found:
                 return index, found
-        if len(subimages[0][1]) == 1:
+        if len(subimages[0][1]) == 1 and _grey(subimages[0][1][0]):
             return 0, (0,)
     else:
         for index, (name, names) in enumerate(subimages):
             found = rgb(names, layer + ".") or (rgb(names) if name == layer else None)
             if found:
                 return index, found
-            if name == layer and len(names) == 1:
+            if name == layer and len(names) == 1 and _grey(names[0]):
                 return index, (0,)
         parts = ", ".join(repr(n) for n, _ in subimages if n) or "none"
         layers = ", ".join(repr(x) for x in _layers(subimages)) or "none"
@@ -531,9 +567,16 @@ def _select_channels(
     listing = "; ".join(f"{n or '#' + str(i)}: {','.join(c)}" for i, (n, c) in enumerate(subimages))
     raise ProbeError(
         path,
-        f"unsupported channel layout ({listing}): need R, G, B (A is ignored) or one grey channel"
+        f"unsupported channel layout ({listing}): no colour channel; need R, G, B (A is "
+        "ignored) or one grey channel (Y)"
         + (f"; choose a layer: {', '.join(_layers(subimages))}" if _layers(subimages) else ""),
     )
+
+
+def _grey(channel: str) -> bool:
+    """Whether a lone channel is colour (Y, R, G or B, a layer prefix allowed): a file holding
+    only A, Z or another non-colour channel is refused rather than read as grey radiance."""
+    return channel.rsplit(".", 1)[-1].upper() in ("Y", "R", "G", "B")
 
 
 def _layers(subimages: list[tuple[str, tuple[str, ...]]]) -> list[str]:
@@ -669,6 +712,34 @@ def _probe_projection(requested: str, headers: Sequence[_Header]) -> str:
     if kind in DISC_PROJECTIONS and width != height:
         raise ProbeError(h.path, f"an {kind} probe must be square, got {width}x{height}")
     return kind
+
+
+MIN_EQUIRECT = (8, 4)  # width, height: 45 degrees a texel; below it bakes are 100 %+ wrong
+MIN_DISC = 8  # angular / mirror ball side, the same 45 degrees a texel
+MIN_FACE = 2  # cube face side (any layout, or six files): 45 degrees a texel
+
+
+def _check_minimum_size(kind: str, headers: Sequence[_Header]) -> None:
+    """Refuse (bad input) a probe too small to describe any lighting: below 45 degrees a texel
+    (``docs/decisions.md``); e.g. a 2x1 equirect baked with 124-164 % irradiance error."""
+    h = headers[0]
+    width, height = int(h.spec.width), int(h.spec.height)
+    layout = "strip-v" if kind == "exr-cube" else kind
+    if kind == "equirect":
+        small = width < MIN_EQUIRECT[0] or height < MIN_EQUIRECT[1]
+        need = f"{MIN_EQUIRECT[0]}x{MIN_EQUIRECT[1]}"
+    elif kind in DISC_PROJECTIONS:
+        small, need = width < MIN_DISC, f"{MIN_DISC}x{MIN_DISC}"
+    else:
+        face = width if kind == "faces" else None
+        if layout in proj.LAYOUTS:
+            face = proj.layout_face_size(layout, width, height)
+        small, need = face is not None and face < MIN_FACE, f"faces of {MIN_FACE}x{MIN_FACE}"
+    if small:
+        raise ProbeError(
+            h.path,
+            f"a {width}x{height} {kind} probe is too small to bake: the minimum is {need}",
+        )
 
 
 def _detect_projection(header: _Header) -> str:

@@ -17,7 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["STAGING_SUFFIX", "new_staging", "sweep_staging"]
+__all__ = ["STAGING_SUFFIX", "check_not_watched", "new_staging", "sweep_staging"]
+
+WATCH_LOCK_NAME = ".satbake-watch.lock"  # satbake.watchfolder.LOCK_NAME (no numpy imported here)
 
 STAGING_SUFFIX = ".partial"  # ``.<destination name>.<random>.partial``, beside the destination
 _CLAIM_SUFFIX = ".claim"  # a staging folder made but not yet locked (microseconds)
@@ -104,3 +106,26 @@ def sweep_staging(folder: str | os.PathLike[str]) -> list[Path]:
         finally:
             os.close(fd)
     return removed
+
+
+def check_not_watched(out: str | os.PathLike[str]) -> None:
+    """:class:`~satbake.errors.OutputBusy` (exit 7) when a running ``satbake watch`` holds
+    ``out``'s lock: a ``satbake bake`` into a daemon's OUT would silently replace its results.
+    A lock file left by a daemon that has exited is not held, so it does not count."""
+    from satbake.errors import OutputBusy
+
+    try:
+        fd = os.open(Path(out) / WATCH_LOCK_NAME, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return  # no lock file (or unreadable): no daemon we can see
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise OutputBusy(
+            f"{out}: a running satbake watch owns this OUT; bake into another folder "
+            "(or drop the probe in its INBOX)"
+        ) from None
+    except OSError:
+        return  # not lockable (not a regular file...): not a daemon's lock
+    finally:
+        os.close(fd)

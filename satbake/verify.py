@@ -175,9 +175,19 @@ def _reference(
 
 @ignore_underflow
 def verify(
-    out_dir: str | Path, samples: int = 256, seed: int = 0, probe_path: str | Path | None = None
+    out_dir: str | Path,
+    samples: int = 256,
+    seed: int = 0,
+    probe_path: str | Path | None = None,
+    allow_changed_source: bool = False,
 ) -> dict[str, Any]:
-    """Check every chain / irradiance output of the bake in ``out_dir``; JSON-ready report."""
+    """Check every chain / irradiance output of the bake in ``out_dir``; JSON-ready report.
+
+    The source's sha256 is checked against the manifest's ``input.sha256`` first: a source that
+    changed since the bake is a :class:`~satbake.errors.ProbeError` (exit 3), since every error
+    figure against it would be meaningless, unless ``allow_changed_source``."""
+    from satbake.cache import input_sha256
+    from satbake.errors import ProbeError
     from satbake.pipeline import load
     from satbake.settings import Settings
 
@@ -190,6 +200,19 @@ def verify(
     path = Path(probe_path) if probe_path is not None else Path(manifest["input"]["path"])
     if not path.is_absolute() and not path.exists() and (folder / path).exists():
         path = folder / path
+    recorded = manifest.get("input", {}).get("sha256")
+    if recorded and not allow_changed_source:
+        try:
+            actual = input_sha256(path)
+        except OSError:
+            actual = None  # missing or not a regular file: load() below names it (exit 3)
+        if actual is not None and actual != recorded:
+            raise ProbeError(
+                path,
+                f"changed since the bake (sha256 {actual[:12]}, the manifest has "
+                f"{str(recorded)[:12]}); verify needs the bake's source "
+                "(--allow-changed-source to check anyway)",
+            )
     probe = load(path, settings)
     source = gt.source_texels(probe)
     source_energy = source.solid_angle @ source.radiance

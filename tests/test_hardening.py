@@ -1158,3 +1158,211 @@ def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble
     assert "Traceback" not in run.stderr
     (line,) = [x for x in run.stderr.splitlines() if "error" in x]
     assert str(state) in line and "damaged state database" in line, line
+
+
+# --- item 10: doubtful cases, decided (docs/decisions.md) -----------------------------------------
+
+import subprocess as _d10_subprocess  # noqa: E402
+import sys as _d10_sys  # noqa: E402
+from pathlib import Path as _D10Path  # noqa: E402
+
+import numpy as _d10_np  # noqa: E402
+
+_D10_BAKE = ["--no-config", "--face-size", "16", "--orders", "1", "--backend", "cpu"]
+
+
+def _d10_cli(*args: str, cwd: _D10Path | None = None) -> _d10_subprocess.CompletedProcess[str]:
+    exe = _D10Path(_d10_sys.executable).with_name("satbake")
+    return _d10_subprocess.run(
+        [str(exe), *args], capture_output=True, text=True, timeout=60, cwd=cwd
+    )
+
+
+def _d10_probe(path: _D10Path, pixels: _d10_np.ndarray) -> _D10Path:
+    from tests.probes import write_image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_image(path, _d10_np.ascontiguousarray(pixels, _d10_np.float32))
+
+
+def _d10_error_line(stderr: str) -> str:
+    assert "Traceback" not in stderr, stderr
+    (line,) = [x for x in stderr.splitlines() if "error" in x]
+    return line
+
+
+def test_d10_verify_refuses_a_source_changed_since_the_bake(tmp_path):
+    """#14.10: verify after the source changed: exit 3, one line naming it; the flag overrides."""
+    sky = tmp_path / "sky.exr"
+    rng = _d10_np.random.default_rng(10)
+    _d10_probe(sky, rng.uniform(0.1, 2.0, (16, 32, 3)))
+    out = tmp_path / "out"
+    bake = _d10_cli("bake", str(sky), "-o", str(out), *_D10_BAKE, "--outputs", "irradiance")
+    assert bake.returncode == 0, bake.stderr
+    folder = out / "sky"
+    assert _d10_cli("verify", str(folder), "--samples", "16").returncode == 0
+    _d10_probe(sky, rng.uniform(0.1, 2.0, (16, 32, 3)))  # same size and name, other texels
+    before = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+    run = _d10_cli("verify", str(folder), "--samples", "16")
+    assert run.returncode == 3, run.stderr
+    line = _d10_error_line(run.stderr)
+    assert str(sky) in line and "changed since the bake" in line, line
+    assert "%" not in run.stdout  # no error figures against another image
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == before
+    anyway = _d10_cli("verify", str(folder), "--samples", "16", "--allow-changed-source")
+    assert anyway.returncode == 0, anyway.stderr
+
+
+def test_d10_recursive_glob_over_out_skips_satbakes_own_files(tmp_path):
+    """#14.10: ``**/*.exr`` over a tree holding OUT: only the real probe baked, a note per skip,
+    the first bake's outputs byte-identical, exit 0; a cache folder elsewhere is skipped too."""
+    _d10_probe(tmp_path / "sky.exr", _d10_np.full((16, 32, 3), 1.5))
+    args = [*_D10_BAKE, "--outputs", "faces,irradiance", "--format", "exr", "--json"]
+    first = _d10_cli("bake", "sky.exr", "-o", "out", *args, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    before = {
+        p.relative_to(tmp_path).as_posix(): p.read_bytes()
+        for p in sorted((tmp_path / "out").rglob("*"))
+        if p.is_file()
+    }
+    assert any(name.startswith("out/sky/") and name.endswith(".exr") for name in before)
+    again = _d10_cli("bake", "**/*.exr", "-o", "out", *args, "--force", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "Traceback" not in again.stderr
+    results = json.loads(again.stdout)["results"]
+    assert [r["probe"] for r in results] == ["sky.exr"], results
+    notes = [x for x in again.stderr.splitlines() if "skipped" in x]
+    assert notes and all(x.startswith("satbake: note: out/") for x in notes), again.stderr
+    folders = {p.name for p in (tmp_path / "out").iterdir() if p.is_dir()}
+    assert folders <= {"sky", ".satbake-cache"}, folders  # no folder named after an output
+    for name, data in before.items():
+        if name.endswith(".exr"):
+            assert (tmp_path / name).read_bytes() == data, name
+    # a --cache-dir outside OUT but under the glob's tree is satbake's too
+    cache = ["--cache-dir", "cache"]
+    third = _d10_cli("bake", "sky.exr", "-o", "out2", *args, *cache, cwd=tmp_path)
+    assert third.returncode == 0, third.stderr
+    (tmp_path / "cache" / "planted.exr").parent.mkdir(exist_ok=True)
+    _d10_probe(tmp_path / "cache" / "planted.exr", _d10_np.full((16, 32, 3), 1.0))
+    globs = ["cache/**/*.exr", "sky.exr"]
+    fourth = _d10_cli("bake", *globs, "-o", "out2", *args, *cache, cwd=tmp_path)
+    assert fourth.returncode == 0, fourth.stderr
+    assert [r["probe"] for r in json.loads(fourth.stdout)["results"]] == ["sky.exr"]
+    assert "cache/planted.exr: skipped" in fourth.stderr
+
+
+def test_d10_an_alpha_only_exr_is_refused_not_baked_as_grey(tmp_path):
+    """#14.10: an EXR with only an ``A`` (or ``Z``) channel: exit 3, one line, nothing in OUT;
+    a lone ``Y`` channel is still grey radiance."""
+    from tests.probes import write_multipart
+
+    out = tmp_path / "out"
+    for channel in ("A", "Z"):
+        probe = write_multipart(
+            tmp_path / f"{channel}.exr", [("", [channel], _d10_np.full((16, 32, 1), 2.0))]
+        )
+        run = _d10_cli("bake", str(probe), "-o", str(out), *_D10_BAKE)
+        assert run.returncode == 3, run.stderr
+        line = _d10_error_line(run.stderr)
+        assert str(probe) in line and "no colour channel" in line, line
+        assert not (out / channel).exists()
+    grey = write_multipart(tmp_path / "grey.exr", [("", ["Y"], _d10_np.full((16, 32, 1), 2.0))])
+    run = _d10_cli("bake", str(grey), "-o", str(out), *_D10_BAKE)
+    assert run.returncode == 0, run.stderr
+
+
+def test_d10_one_absurd_texel_is_warned_about_naming_file_and_texel(tmp_path):
+    """#14.10: a 1e30 texel mid-image: exit 0 (a warning, not a refusal), one warning line naming
+    the file and the texel; a bright but plausible sun (1e6) gives no warning."""
+    pixels = _d10_np.full((16, 32, 3), 0.5)
+    pixels[7, 13] = 1e30
+    probe = _d10_probe(tmp_path / "hot.exr", pixels)
+    run = _d10_cli("bake", str(probe), "-o", str(tmp_path / "out"), *_D10_BAKE)
+    assert run.returncode == 0, run.stderr
+    assert "Traceback" not in run.stderr
+    lines = [x for x in run.stderr.splitlines() if "texel (x=13, y=7)" in x]
+    assert len(lines) == 1 and str(probe) in lines[0] and "energy" in lines[0], run.stderr
+    pixels[7, 13] = 1e6
+    sun = _d10_probe(tmp_path / "sun.exr", pixels)
+    quiet = _d10_cli("bake", str(sun), "-o", str(tmp_path / "out"), *_D10_BAKE)
+    assert quiet.returncode == 0, quiet.stderr
+    assert "texel (" not in quiet.stderr, quiet.stderr
+
+
+def test_d10_a_probe_below_the_minimum_size_is_refused(tmp_path):
+    """#14.10: a 2x1 (or 4x2, 8x2) equirect: exit 3, one line naming it and the minimum, nothing
+    in OUT; 8x4, the documented minimum, bakes.  A cross of 1-texel faces is refused too."""
+    out = tmp_path / "out"
+    for width, height in ((2, 1), (4, 2), (8, 2)):
+        probe = _d10_probe(tmp_path / f"s{width}x{height}.exr", _d10_np.ones((height, width, 3)))
+        run = _d10_cli("bake", str(probe), "-o", str(out), *_D10_BAKE, "--projection", "equirect")
+        assert run.returncode == 3, run.stderr
+        line = _d10_error_line(run.stderr)
+        assert str(probe) in line and "too small" in line and "8x4" in line, line
+        assert not (out / probe.stem).exists()
+    cross = _d10_probe(tmp_path / "c.exr", _d10_np.ones((3, 4, 3)))
+    run = _d10_cli("bake", str(cross), "-o", str(out), *_D10_BAKE, "--projection", "cross-h")
+    assert run.returncode == 3, run.stderr
+    assert "too small" in _d10_error_line(run.stderr)
+    ok = _d10_probe(tmp_path / "s8x4.exr", _d10_np.ones((4, 8, 3)))
+    run = _d10_cli("bake", str(ok), "-o", str(out), *_D10_BAKE)
+    assert run.returncode == 0, run.stderr
+
+
+def test_d10_bake_into_a_running_daemons_out_is_refused(tmp_path):
+    """#14.10: ``satbake bake`` into OUT a live ``satbake watch`` owns: exit 7, one line naming
+    OUT, the daemon's result byte-identical; once the daemon stops, the same bake works."""
+    import signal
+    import time
+
+    inbox, out = tmp_path / "inbox", tmp_path / "out"
+    inbox.mkdir()
+    _d10_probe(inbox / "sky.exr", _d10_np.full((16, 32, 3), 1.0))
+    exe = _D10Path(_d10_sys.executable).with_name("satbake")
+    daemon = _d10_subprocess.Popen(
+        [str(exe), "watch", str(inbox), "-o", str(out), "--settle", "0", *_D10_BAKE],
+        stdout=_d10_subprocess.DEVNULL,
+        stderr=_d10_subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        manifest = out / "sky" / "manifest.json"
+        while not manifest.exists():
+            assert daemon.poll() is None, daemon.stderr.read() if daemon.stderr else ""
+            assert time.monotonic() < deadline, "the daemon never baked"
+            time.sleep(0.1)
+        time.sleep(0.5)  # let the daemon finish its bookkeeping
+        before = {
+            p.relative_to(out): p.read_bytes() for p in (out / "sky").rglob("*") if p.is_file()
+        }
+        other = _d10_probe(tmp_path / "sky.exr", _d10_np.full((16, 32, 3), 3.0))
+        run = _d10_cli("bake", str(other), "-o", str(out), *_D10_BAKE, "--force")
+        assert run.returncode == 7, run.stderr
+        line = _d10_error_line(run.stderr)
+        assert str(out) in line and "satbake watch" in line, line
+        after = {
+            p.relative_to(out): p.read_bytes() for p in (out / "sky").rglob("*") if p.is_file()
+        }
+        assert after == before
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(timeout=60)
+    run = _d10_cli("bake", str(other), "-o", str(out), *_D10_BAKE, "--force")
+    assert run.returncode == 0, run.stderr
+
+
+def test_d10_the_bake_side_lock_name_is_the_daemons():
+    """#14.10: ``satbake.staging`` names the daemon's lock without importing the daemon."""
+    from satbake import staging, watchfolder
+
+    assert staging.WATCH_LOCK_NAME == watchfolder.LOCK_NAME
+
+
+def test_d10_probes_in_plain_subfolders_of_out_still_bake(tmp_path):
+    """#14.10: ``-o .`` with probes in ``probes/``: only satbake's folders are skipped."""
+    _d10_probe(tmp_path / "probes" / "sky.exr", _d10_np.full((16, 32, 3), 1.0))
+    run = _d10_cli("bake", "probes/*.exr", "-o", ".", *_D10_BAKE, "--json", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert [r["probe"] for r in json.loads(run.stdout)["results"]] == ["probes/sky.exr"]
+    assert "skipped" not in run.stderr

@@ -317,10 +317,10 @@ def test_formats(tmp_path, suffix, pixel_type, compression, format_name, atol):
 
 def test_pfm_rows_are_bottom_to_top(tmp_path):
     """PFM stores the bottom row first (Debevec's PFM page); OIIO 3 flips only when asked."""
-    image = np.zeros((3, 6, 3), dtype=np.float32)
+    image = np.zeros((4, 8, 3), dtype=np.float32)  # the minimum equirect size (8x4)
     image[0] = 7.0  # the top row
     path = tmp_path / "manual.pfm"
-    path.write_bytes(b"PF\n6 3\n-1.0\n" + image[::-1].astype("<f4").tobytes())
+    path.write_bytes(b"PF\n8 4\n-1.0\n" + image[::-1].astype("<f4").tobytes())
     assert np.array_equal(load_probe(path, "equirect").pixels, image)
 
 

@@ -309,10 +309,17 @@ def run(args: argparse.Namespace) -> int:
     if needs is not None and not args.quiet:
         for note in needs.notes:  # a texture not read and why, a material library...
             print(f"satbake: note: {args.scene}: {note}", file=sys.stderr)
+    from satbake.staging import check_not_watched
+
+    check_not_watched(args.out)  # exit 7: never replace a running daemon's results
     probes, unmatched = batch.expand_inputs(args.probes)
     cache_dir = None
     if options.cache and not args.no_cache:
         cache_dir = Path(options.cache_dir) if options.cache_dir else args.out / CACHE_DIRNAME
+    probes, own = batch.outside_outputs(probes, args.out, cache_dir)
+    if not args.quiet:
+        for probe in own:
+            print(f"satbake: note: {probe}: skipped, inside OUT or its cache", file=sys.stderr)
     progress = _Progress(len(probes), enabled=not args.quiet and sys.stderr.isatty())
 
     def report(result: Any) -> None:

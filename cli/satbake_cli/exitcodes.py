@@ -7,10 +7,10 @@ BAD_INPUT = 3  # a probe could not be used (unreadable, truncated, bad layout, N
 NO_BACKEND = 4  # the requested backend cannot start here
 WRITE_FAILED = 5  # an output could not be written (disk full, permissions); nothing partial left
 PARTIAL = 6  # several probes: some baked, some failed (each failure is reported)
-BUSY = 7  # satbake watch: another daemon holds this OUT folder
+BUSY = 7  # a satbake watch daemon holds this OUT folder (watch and bake)
 INTERRUPTED = 130  # SIGINT / SIGTERM before the work was done
 
 HELP = """exit codes:
   0  ok                 3  bad input (probe)        6  some probes failed, others baked
   1  internal error     4  backend unavailable    130  interrupted
-  2  usage / settings   5  output write failed      7  OUT in use by another watch"""
+  2  usage / settings   5  output write failed      7  OUT in use by a watch"""

@@ -5,6 +5,8 @@ evaluates a seeded random sample of texels of every chain level and irradiance o
 brute force over the source's texels, and prints per output the mean, p99 and max relative
 error and the energy ratio (``satbake.verify``).  ``--json`` prints the report as JSON.
 ``--fail-above X`` exits 1 when any check's mean relative error exceeds X (a fraction).
+A source whose sha256 differs from the manifest's is refused with exit 3 (the figures would
+compare the outputs with another image), unless ``--allow-changed-source``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,11 @@ def register(sub: Any) -> None:
     p.add_argument("--probe", type=Path, help="source probe (default: the manifest's input path)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument(
+        "--allow-changed-source",
+        action="store_true",
+        help="verify even when the source's sha256 differs from the manifest's",
+    )
+    p.add_argument(
         "--fail-above",
         type=float,
         metavar="X",
@@ -50,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     manifest = args.out_dir / "manifest.json"
     if not manifest.is_file():
         raise ProbeError(args.out_dir, "no manifest.json here: not a satbake output folder")
-    report = verify(args.out_dir, args.samples, args.seed, args.probe)
+    report = verify(args.out_dir, args.samples, args.seed, args.probe, args.allow_changed_source)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
