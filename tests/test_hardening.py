@@ -3,17 +3,31 @@
 from __future__ import annotations
 
 import json
+import logging
+import math
 import os
+import re
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from satbake_cli import main
 
-from satbake import naming
+from satbake import engine_outputs, naming
+from satbake.cache import CHECKSUMS_NAME, file_sha256
 from satbake.config import CACHE_DIRNAME
+from satbake.manifest import read_manifest
+from satbake.pipeline import bake
+from satbake.scene import analyse_scene
+from satbake.settings import Settings
+from tests.conftest import EXAMPLE_PROBE
 
 # --- items 2 and 3: output folder names (satbake.naming) -----------------------------------------
 
@@ -219,20 +233,12 @@ def test_naming_property_unique_safe_and_deterministic(probes, reserved, random)
 # Real `satbake bake` processes; every file is made here.  A bake holds flock on its staging
 # folder; every bake start sweeps the staging folders no live process holds.
 
-import os as _os67  # noqa: E402
-import signal as _signal67  # noqa: E402
-import subprocess as _subprocess67  # noqa: E402
-import sys as _sys67  # noqa: E402
-import time as _time67  # noqa: E402
-from pathlib import Path as _Path67  # noqa: E402
 
-import pytest as _pytest67  # noqa: E402
-
-_ROOT67 = _Path67(__file__).resolve().parents[1]
+_ROOT67 = Path(__file__).resolve().parents[1]
 _FAST67 = ["--face-size", "16", "--backend", "cpu"]
 
 
-def _probe67(folder: _Path67, name: str, scale: float = 1.0) -> _Path67:
+def _probe67(folder: Path, name: str, scale: float = 1.0) -> Path:
     import numpy as np
 
     from tests.probes import equirect_image, smooth, write_image
@@ -242,18 +248,18 @@ def _probe67(folder: _Path67, name: str, scale: float = 1.0) -> _Path67:
     return write_image(folder / name, image)
 
 
-def _cli67(*args: str, env: dict[str, str] | None = None) -> _subprocess67.Popen[str]:
+def _cli67(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
     environment = {
-        **_os67.environ,
-        "PYTHONPATH": _os67.pathsep.join([str(_ROOT67), str(_ROOT67 / "cli")]),
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(_ROOT67), str(_ROOT67 / "cli")]),
         **(env or {}),
     }
-    return _subprocess67.Popen(
-        [_sys67.executable, "-m", "satbake_cli", *args],
+    return subprocess.Popen(
+        [sys.executable, "-m", "satbake_cli", *args],
         env=environment,
         text=True,
-        stdout=_subprocess67.PIPE,
-        stderr=_subprocess67.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
 
 
@@ -261,35 +267,35 @@ def _run67(*args: str, timeout: float = 60) -> tuple[int, str, str]:
     proc = _cli67(*args)
     try:
         out, err = proc.communicate(timeout=timeout)
-    except _subprocess67.TimeoutExpired:
+    except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
         raise AssertionError(f"satbake {' '.join(args)}: still running after {timeout} s") from None
     return proc.returncode, out, err
 
 
-def _staging67(out: _Path67) -> list[_Path67]:
+def _staging67(out: Path) -> list[Path]:
     return sorted(p for p in out.iterdir() if p.name.endswith((".partial", ".claim")))
 
 
-def _snapshot67(folder: _Path67) -> dict[str, bytes]:
+def _snapshot67(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
-def _wait_half_written67(out: _Path67, proc: _subprocess67.Popen[str], count: int = 1) -> None:
+def _wait_half_written67(out: Path, proc: subprocess.Popen[str], count: int = 1) -> None:
     """Until ``count`` staging folders hold their first EXR (SATBAKE_FAULT_SLOW sleeps there)."""
-    deadline = _time67.monotonic() + 60
-    while _time67.monotonic() < deadline:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
         if len(list(out.glob(".*.partial/*.exr.slow"))) >= count:
             return
         assert proc.poll() is None, proc.communicate()
-        _time67.sleep(0.05)
+        time.sleep(0.05)
     proc.kill()
     raise AssertionError(f"no half-written staging folder in {out} within 60 s")
 
 
-@_pytest67.fixture
-def earlier67(tmp_path: _Path67) -> tuple[_Path67, _Path67, dict[str, bytes]]:
+@pytest.fixture
+def earlier67(tmp_path: Path) -> tuple[Path, Path, dict[str, bytes]]:
     """OUT holding an earlier result (``first``), and that result's bytes."""
     out = tmp_path / "out"
     first = _probe67(tmp_path / "in", "first.exr")
@@ -298,7 +304,7 @@ def earlier67(tmp_path: _Path67) -> tuple[_Path67, _Path67, dict[str, bytes]]:
     return tmp_path, out, _snapshot67(out / "first")
 
 
-@_pytest67.mark.parametrize("jobs", ["1", "2"])
+@pytest.mark.parametrize("jobs", ["1", "2"])
 def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
     tmp_path, out, before = earlier67
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
@@ -307,7 +313,7 @@ def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
         env={"SATBAKE_FAULT_SLOW": "60"},
     )  # fmt: skip
     _wait_half_written67(out, proc, count=int(jobs))
-    proc.send_signal(_signal67.SIGTERM)
+    proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "satbake: interrupted" in err
@@ -316,7 +322,7 @@ def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
     assert _snapshot67(out / "first") == before
 
 
-@_pytest67.mark.parametrize("jobs", ["1", "2"])
+@pytest.mark.parametrize("jobs", ["1", "2"])
 def test_sigkill_mid_bake_staging_is_swept_by_the_next_bake(earlier67, jobs):
     tmp_path, out, before = earlier67
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
@@ -325,7 +331,7 @@ def test_sigkill_mid_bake_staging_is_swept_by_the_next_bake(earlier67, jobs):
     _wait_half_written67(out, proc, count=int(jobs))
     proc.kill()  # the workers die with it (PR_SET_PDEATHSIG)
     proc.communicate(timeout=60)
-    assert proc.returncode == -_signal67.SIGKILL
+    assert proc.returncode == -signal.SIGKILL
     assert len(_staging67(out)) == int(jobs)  # what SIGKILL leaves: nothing runs on SIGKILL
     assert not any((out / p.stem).exists() for p in probes)
     code, _, err = _run67(*args)
@@ -352,7 +358,7 @@ def test_a_live_concurrent_bakes_staging_is_not_swept(earlier67):
         assert held.is_dir() and any(held.glob("*.exr.slow"))  # the live bake's, untouched
         assert live.poll() is None
     finally:
-        live.send_signal(_signal67.SIGTERM)
+        live.send_signal(signal.SIGTERM)
         _, err = live.communicate(timeout=60)
     assert live.returncode == 130, err
     assert _staging67(out) == []
@@ -360,13 +366,13 @@ def test_a_live_concurrent_bakes_staging_is_not_swept(earlier67):
     assert _snapshot67(out / "first") == before
 
 
-@_pytest67.mark.parametrize(
+@pytest.mark.parametrize(
     "extra", [[], ["--no-cache"], ["-j", "2"]], ids=["cache", "no-cache", "j2"]
 )
 def test_a_fifo_beside_a_good_probe_fails_by_name_and_the_good_one_bakes(tmp_path, extra):
     good = _probe67(tmp_path / "in", "good.exr")
     fifo = tmp_path / "in" / "probe.exr"
-    _os67.mkfifo(fifo)
+    os.mkfifo(fifo)
     out = tmp_path / "out"
     code, _, err = _run67("bake", str(good), str(fifo), "-o", str(out), *_FAST67, *extra)
     assert code == 6, err
@@ -376,11 +382,11 @@ def test_a_fifo_beside_a_good_probe_fails_by_name_and_the_good_one_bakes(tmp_pat
     assert not (out / "probe").exists() and _staging67(out) == []
 
 
-@_pytest67.mark.parametrize("form", ["glob", "folder"])
+@pytest.mark.parametrize("form", ["glob", "folder"])
 def test_a_fifo_matched_by_a_glob_or_in_a_folder_fails_by_name(tmp_path, form):
     _probe67(tmp_path / "in", "good.exr")
     fifo = tmp_path / "in" / "probe.exr"
-    _os67.mkfifo(fifo)
+    os.mkfifo(fifo)
     out = tmp_path / "out"
     source = str(tmp_path / "in" / "*.exr") if form == "glob" else str(tmp_path / "in")
     code, _, err = _run67("bake", source, "-o", str(out), *_FAST67)
@@ -392,7 +398,7 @@ def test_a_fifo_matched_by_a_glob_or_in_a_folder_fails_by_name(tmp_path, form):
 
 def test_a_fifo_alone_fails_with_exit_3_within_the_timeout(tmp_path):
     fifo = tmp_path / "probe.exr"
-    _os67.mkfifo(fifo)
+    os.mkfifo(fifo)
     code, _, err = _run67("bake", str(fifo), "-o", str(tmp_path / "out"), *_FAST67)
     assert code == 3, err
     assert err.strip() == f"satbake: error: {fifo}: not a regular file (a FIFO)"
@@ -406,7 +412,7 @@ def test_watch_once_ignores_a_fifo_by_name_and_bakes_the_rest(tmp_path):
 
     inbox = tmp_path / "inbox"
     _probe67(inbox, "good.exr")
-    _os67.mkfifo(inbox / "fifo.exr")
+    os.mkfifo(inbox / "fifo.exr")
     out = tmp_path / "out"
     code, _, err = _run67(
         "watch", str(inbox), "-o", str(out), "--once", "--poll", "--settle", "0.2", *_FAST67
@@ -420,28 +426,8 @@ def test_watch_once_ignores_a_fifo_by_name_and_bakes_the_rest(tmp_path):
 
 # --- issue #14 item 4: cache entries verified by content hash (satbake.cache) --------------------
 
-import json as _cache4_json  # noqa: E402
-import logging as _cache4_logging  # noqa: E402
-import os as _cache4_os  # noqa: E402
-import re as _cache4_re  # noqa: E402
-import shutil as _cache4_shutil  # noqa: E402
-import subprocess as _cache4_subprocess  # noqa: E402
-import sys as _cache4_sys  # noqa: E402
-import time as _cache4_time  # noqa: E402
-from pathlib import Path as _Cache4Path  # noqa: E402
 
-import numpy as _cache4_np  # noqa: E402
-import pytest as _cache4_pytest  # noqa: E402
-
-from satbake import engine_outputs as _cache4_engine  # noqa: E402
-from satbake.cache import CHECKSUMS_NAME as _CACHE4_SUMS  # noqa: E402
-from satbake.cache import file_sha256 as _cache4_sha256  # noqa: E402
-from satbake.manifest import read_manifest as _cache4_read_manifest  # noqa: E402
-from satbake.pipeline import bake as _cache4_bake  # noqa: E402
-from satbake.settings import Settings as _Cache4Settings  # noqa: E402
-from tests.conftest import EXAMPLE_PROBE as _CACHE4_PROBE  # noqa: E402
-
-_CACHE4_SETTINGS = _Cache4Settings(
+_CACHE4_SETTINGS = Settings(
     face_size=16,
     backend="cpu",
     orders=(1, 2),
@@ -451,36 +437,36 @@ _CACHE4_SETTINGS = _Cache4Settings(
 )
 
 
-@_cache4_pytest.fixture
+@pytest.fixture
 def cache4(tmp_path, monkeypatch):
     """A private LUT cache, and the files of a clean (uncached) bake to compare against."""
     monkeypatch.setenv("SATBAKE_LUT_CACHE", str(tmp_path / "lut"))
     clean = tmp_path / "clean"
-    _cache4_bake(_CACHE4_PROBE, clean, settings=_CACHE4_SETTINGS)
+    bake(EXAMPLE_PROBE, clean, settings=_CACHE4_SETTINGS)
     return _cache4_files(clean)
 
 
-_CACHE4_CAPDATE = _cache4_re.compile(rb"(capDate\x00string\x00\x13\x00\x00\x00).{19}", _cache4_re.S)
+_CACHE4_CAPDATE = re.compile(rb"(capDate\x00string\x00\x13\x00\x00\x00).{19}", re.S)
 
 
-def _cache4_files(folder: _Cache4Path) -> dict[str, bytes]:
+def _cache4_files(folder: Path) -> dict[str, bytes]:
     """Every file the manifest lists, by path (the manifest itself holds timings: left out).
 
     brdf_lut.exr carries the EXR ``capDate`` attribute (the time it was written): masked.
     """
-    manifest = _cache4_read_manifest(folder)
+    manifest = read_manifest(folder)
     return {
         f["path"]: _CACHE4_CAPDATE.sub(rb"\1" + b"0" * 19, (folder / f["path"]).read_bytes())
         for f in manifest["files"]
     }
 
 
-def _cache4_entry(cache: _Cache4Path) -> _Cache4Path:
+def _cache4_entry(cache: Path) -> Path:
     (entry,) = (cache / "results").iterdir()
     return entry
 
 
-def _cache4_damage(path: _Cache4Path, how: str) -> None:
+def _cache4_damage(path: Path, how: str) -> None:
     """Damage a file in place (hard links share it): truncate, garble or delete it."""
     if how == "delete":
         path.unlink()
@@ -497,53 +483,53 @@ def _cache4_damage(path: _Cache4Path, how: str) -> None:
 
 
 def _cache4_warnings(caplog) -> list[str]:
-    return [r.getMessage() for r in caplog.records if r.levelno >= _cache4_logging.WARNING]
+    return [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
 
 
-def _cache4_bake_logged(caplog, out: _Cache4Path, cache: _Cache4Path) -> tuple[dict, list[str]]:
+def _cache4_bake_logged(caplog, out: Path, cache: Path) -> tuple[dict, list[str]]:
     caplog.clear()
-    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
-        manifest = _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    with caplog.at_level(logging.WARNING, logger="satbake"):
+        manifest = bake(EXAMPLE_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
     return manifest, _cache4_warnings(caplog)
 
 
-@_cache4_pytest.mark.parametrize("how", ["truncate", "garble"])
-@_cache4_pytest.mark.parametrize("name", ["sat_order2.exr", "faces.exr", "brdf_lut.png"])
+@pytest.mark.parametrize("how", ["truncate", "garble"])
+@pytest.mark.parametrize("name", ["sat_order2.exr", "faces.exr", "brdf_lut.png"])
 def test_cache4_damaged_cache_file_is_not_reported_unchanged(tmp_path, cache4, caplog, how, name):
     """#14.4: a cache file damaged in place (so its hard-linked output too) is rebaked."""
     out, cache = tmp_path / "out", tmp_path / "cache"
-    assert _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    assert bake(EXAMPLE_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
     _cache4_damage(_cache4_entry(cache) / name, how)
     assert (out / name).read_bytes() != cache4[name]  # the published file is damaged too
     manifest, warnings = _cache4_bake_logged(caplog, out, cache)
     assert manifest["cache"]["outcome"] == "baked"
     assert len(warnings) == 1 and "\n" not in warnings[0], warnings
-    assert str(_CACHE4_PROBE) in warnings[0] and str(out / name) in warnings[0]
+    assert str(EXAMPLE_PROBE) in warnings[0] and str(out / name) in warnings[0]
     assert _cache4_files(out) == cache4
     again, warnings = _cache4_bake_logged(caplog, out, cache)  # the entry is whole again
     assert again["cache"]["outcome"] == "unchanged" and not warnings
-    _cache4_shutil.rmtree(out)
+    shutil.rmtree(out)
     again, warnings = _cache4_bake_logged(caplog, out, cache)
     assert again["cache"]["outcome"] == "reused" and not warnings
     assert _cache4_files(out) == cache4
 
 
-@_cache4_pytest.mark.parametrize("how", ["truncate", "garble", "delete"])
-@_cache4_pytest.mark.parametrize("name", ["sat_order1.exr", "manifest.json", _CACHE4_SUMS])
+@pytest.mark.parametrize("how", ["truncate", "garble", "delete"])
+@pytest.mark.parametrize("name", ["sat_order1.exr", "manifest.json", CHECKSUMS_NAME])
 def test_cache4_damaged_entry_is_evicted_not_reused(tmp_path, cache4, caplog, how, name):
     """#14.4: output folder deleted, entry damaged: the re-bake evicts it and bakes again."""
     out, cache = tmp_path / "out", tmp_path / "cache"
-    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
-    _cache4_shutil.rmtree(out)
+    bake(EXAMPLE_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    shutil.rmtree(out)
     damaged = _cache4_entry(cache) / name
     _cache4_damage(damaged, how)
     manifest, warnings = _cache4_bake_logged(caplog, out, cache)
     assert manifest["cache"]["outcome"] == "baked"
     assert len(warnings) == 1 and "\n" not in warnings[0], warnings
-    assert str(_CACHE4_PROBE) in warnings[0] and str(damaged) in warnings[0]
+    assert str(EXAMPLE_PROBE) in warnings[0] and str(damaged) in warnings[0]
     assert _cache4_files(out) == cache4
     assert not [p for p in (cache / "results").iterdir() if p.name.startswith(".")]
-    _cache4_shutil.rmtree(out)  # the stored entry is a good one again
+    shutil.rmtree(out)  # the stored entry is a good one again
     again, warnings = _cache4_bake_logged(caplog, out, cache)
     assert again["cache"]["outcome"] == "reused" and not warnings
     assert _cache4_files(out) == cache4
@@ -552,21 +538,21 @@ def test_cache4_damaged_entry_is_evicted_not_reused(tmp_path, cache4, caplog, ho
 def test_cache4_deleted_cache_file_leaves_a_whole_output_unchanged(tmp_path, cache4, caplog):
     """#14.4: a cache file deleted (its published link intact): the output still verifies."""
     out, cache = tmp_path / "out", tmp_path / "cache"
-    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    bake(EXAMPLE_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
     (_cache4_entry(cache) / "sat_order2.exr").unlink()
     manifest, warnings = _cache4_bake_logged(caplog, out, cache)
     assert manifest["cache"]["outcome"] == "unchanged" and not warnings
     assert _cache4_files(out) == cache4
 
 
-@_cache4_pytest.mark.parametrize("how", ["truncate", "garble", "delete-checksums"])
+@pytest.mark.parametrize("how", ["truncate", "garble", "delete-checksums"])
 def test_cache4_damaged_published_copy_is_rebuilt(tmp_path, cache4, caplog, how):
     """#14.4: a published output replaced by a damaged copy (own inode) is rebuilt."""
     out, cache = tmp_path / "out", tmp_path / "cache"
-    _cache4_bake(_CACHE4_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
+    bake(EXAMPLE_PROBE, out, settings=_CACHE4_SETTINGS, cache=cache)
     published = out / "sat_order2.exr"
     if how == "delete-checksums":  # nothing can vouch for the output: rebuilt, silently
-        (_cache4_entry(cache) / _CACHE4_SUMS).unlink()
+        (_cache4_entry(cache) / CHECKSUMS_NAME).unlink()
         _cache4_damage(published, "garble")
     else:
         copy = tmp_path / "copy"
@@ -578,65 +564,65 @@ def test_cache4_damaged_published_copy_is_rebuilt(tmp_path, cache4, caplog, how)
     assert _cache4_files(out) == cache4
     if how == "delete-checksums":
         assert manifest["cache"]["outcome"] == "baked"
-        assert len(warnings) == 1 and _CACHE4_SUMS in warnings[0], warnings
+        assert len(warnings) == 1 and CHECKSUMS_NAME in warnings[0], warnings
     else:  # the entry is intact: relinked from it
         assert manifest["cache"]["outcome"] == "reused"
         assert len(warnings) == 1 and "\n" not in warnings[0], warnings
-        assert str(_CACHE4_PROBE) in warnings[0] and str(published) in warnings[0]
+        assert str(EXAMPLE_PROBE) in warnings[0] and str(published) in warnings[0]
 
 
 def test_cache4_garbled_sat_entries_are_rebuilt(tmp_path, cache4, caplog):
     """#14.4: SAT entries carry a sha256 too: garbled ones are evicted and rebuilt."""
     cache = tmp_path / "cache"
-    _cache4_bake(_CACHE4_PROBE, tmp_path / "out", settings=_CACHE4_SETTINGS, cache=cache)
+    bake(EXAMPLE_PROBE, tmp_path / "out", settings=_CACHE4_SETTINGS, cache=cache)
     tables = sorted((cache / "sats").rglob("*.npz"))
     assert tables
     for table in tables:
         _cache4_damage(table, "garble")
     changed = _CACHE4_SETTINGS.replace(exr_compression="none")  # same tables, new result key
-    _cache4_bake(_CACHE4_PROBE, tmp_path / "ref", settings=changed)
+    bake(EXAMPLE_PROBE, tmp_path / "ref", settings=changed)
     caplog.clear()
-    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
-        _cache4_bake(_CACHE4_PROBE, tmp_path / "new", settings=changed, cache=cache)
+    with caplog.at_level(logging.WARNING, logger="satbake"):
+        bake(EXAMPLE_PROBE, tmp_path / "new", settings=changed, cache=cache)
     warnings = _cache4_warnings(caplog)
     assert len(warnings) == len(tables) and all(
         any(str(t) in w for w in warnings) for t in tables
     ), warnings
-    assert all(w.startswith(f"{_CACHE4_PROBE}: ") for w in warnings), warnings
+    assert all(w.startswith(f"{EXAMPLE_PROBE}: ") for w in warnings), warnings
     assert _cache4_files(tmp_path / "new") == _cache4_files(tmp_path / "ref")
 
 
-@_cache4_pytest.mark.parametrize("damage", ["nan", "range", "float32", "shape", "bytes"])
+@pytest.mark.parametrize("damage", ["nan", "range", "float32", "shape", "bytes"])
 def test_cache4_invalid_brdf_lut_cache_is_recomputed(tmp_path, monkeypatch, caplog, damage):
     """#14.4: the BRDF LUT cache is validated on load (shape, dtype, finite, [0, 1])."""
     monkeypatch.setenv("SATBAKE_LUT_CACHE", str(tmp_path / "lut"))
-    good, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")
+    good, cached = engine_outputs.cached_brdf_lut(8, 64, "gltf")
     assert not cached
     (path,) = (tmp_path / "lut").iterdir()
     bad = {
-        "nan": _cache4_np.full_like(good, _cache4_np.nan),
+        "nan": np.full_like(good, np.nan),
         "range": good * 3.0,
-        "float32": good.astype(_cache4_np.float32),
+        "float32": good.astype(np.float32),
         "shape": good[:4],
     }
     if damage == "bytes":
         path.write_bytes(b"\x93NUMPY garbage")
     else:
-        _cache4_np.save(path, bad[damage])
+        np.save(path, bad[damage])
     caplog.clear()
-    with caplog.at_level(_cache4_logging.WARNING, logger="satbake"):
-        lut, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")
+    with caplog.at_level(logging.WARNING, logger="satbake"):
+        lut, cached = engine_outputs.cached_brdf_lut(8, 64, "gltf")
     warnings = _cache4_warnings(caplog)
-    assert not cached and _cache4_np.array_equal(lut, good)
+    assert not cached and np.array_equal(lut, good)
     assert len(warnings) == 1 and str(path) in warnings[0], warnings
-    again, cached = _cache4_engine.cached_brdf_lut(8, 64, "gltf")  # rewritten, valid
-    assert cached and _cache4_np.array_equal(again, good)
+    again, cached = engine_outputs.cached_brdf_lut(8, 64, "gltf")  # rewritten, valid
+    assert cached and np.array_equal(again, good)
 
 
 def test_cache4_nan_lut_cache_never_reaches_a_bake(tmp_path, cache4, caplog):
     """#14.4: a NaN-filled LUT cache: the baked brdf_lut files equal a clean bake's."""
     (path,) = (tmp_path / "lut").iterdir()
-    _cache4_np.save(path, _cache4_np.full((8, 8, 2), _cache4_np.nan))
+    np.save(path, np.full((8, 8, 2), np.nan))
     manifest, warnings = _cache4_bake_logged(caplog, tmp_path / "out", tmp_path / "cache")
     assert manifest["cache"]["outcome"] == "baked"
     assert len(warnings) == 1 and str(path) in warnings[0], warnings
@@ -645,18 +631,18 @@ def test_cache4_nan_lut_cache_never_reaches_a_bake(tmp_path, cache4, caplog):
 
 def test_cache4_cli_rebakes_a_truncated_cache_file_with_one_warning(tmp_path, cache4):
     """#14.4 from the CLI: a truncated cache file is rebaked (exit 0), one warning line."""
-    exe = _Cache4Path(_cache4_sys.executable).with_name("satbake")
-    args = [str(exe), "bake", str(_CACHE4_PROBE), "-o", str(tmp_path / "o"), "--json"]
+    exe = Path(sys.executable).with_name("satbake")
+    args = [str(exe), "bake", str(EXAMPLE_PROBE), "-o", str(tmp_path / "o"), "--json"]
     args += ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--jobs", "1"]
     args += ["--outputs", "faces,sat,brdf_lut", "--brdf-lut-size", "8", "--brdf-lut-samples", "64"]
-    env = {**_cache4_os.environ, "SATBAKE_LUT_CACHE": str(tmp_path / "lut")}
-    first = _cache4_subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    env = {**os.environ, "SATBAKE_LUT_CACHE": str(tmp_path / "lut")}
+    first = subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
     assert first.returncode == 0, first.stderr
     out = tmp_path / "o" / "courtyard"
     _cache4_damage(_cache4_entry(tmp_path / "o" / ".satbake-cache") / "sat_order2.exr", "truncate")
-    run = _cache4_subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
+    run = subprocess.run(args, capture_output=True, text=True, timeout=120, env=env)
     assert run.returncode == 0, run.stderr
-    assert _cache4_json.loads(run.stdout)["results"][0]["outcome"] == "baked"
+    assert json.loads(run.stdout)["results"][0]["outcome"] == "baked"
     lines = [line for line in run.stderr.splitlines() if "warning" in line]
     assert len(lines) == 1 and "courtyard.exr" in lines[0] and "sat_order2.exr" in lines[0]
     assert _cache4_files(out) == cache4
@@ -664,15 +650,15 @@ def test_cache4_cli_rebakes_a_truncated_cache_file_with_one_warning(tmp_path, ca
 
 def test_cache4_hashing_a_typical_bake_is_cheap(tmp_path):
     """#14.4: the sha256 checks cost well under a second for tens of MB (a default bake: 77 MB)."""
-    rng = _cache4_np.random.default_rng(4)
+    rng = np.random.default_rng(4)
     files = []
     for i in range(8):
         files.append(tmp_path / f"f{i}.bin")
         files[-1].write_bytes(rng.bytes(5 << 20))
-    start = _cache4_time.perf_counter()
+    start = time.perf_counter()
     for path in files:
-        _cache4_sha256(path)
-    elapsed = _cache4_time.perf_counter() - start
+        file_sha256(path)
+    elapsed = time.perf_counter() - start
     assert elapsed < 1.0, f"40 MB hashed in {elapsed:.3f} s"
     print(f"\nsha256 of 40 MB in 8 files: {elapsed * 1e3:.0f} ms ({40 / elapsed:.0f} MB/s)")
 
@@ -863,13 +849,6 @@ def test_tex8_a_buffer_uri_outside_the_folder_is_not_read(tmp_path):
 
 # --- issue #14 items 9 and 5: one-line errors at parse time; NaN material factors ---------------
 
-import math as _h9_math  # noqa: E402
-
-import pytest as _h9_pytest  # noqa: E402
-from satbake_cli import main as _h9_main  # noqa: E402
-
-from satbake.scene import analyse_scene as _h9_analyse  # noqa: E402
-from satbake.settings import Settings as _H9Settings  # noqa: E402
 
 _H9_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1"]
 
@@ -882,7 +861,7 @@ def _h9_probe(folder: Path) -> Path:
 
 def _h9_run(capsys, *args: str) -> tuple[int, str]:
     """``satbake ARGS`` in process: (exit code, its one error line); fails on a traceback."""
-    code = _h9_main(list(args))
+    code = main(list(args))
     err = capsys.readouterr().err
     assert "Traceback" not in err, err
     errors = [line for line in err.splitlines() if line.startswith("satbake: error:")]
@@ -898,7 +877,7 @@ def _h9_bake(capsys, tmp_path: Path, *extra: str) -> tuple[int, str]:
     return code, line
 
 
-@_h9_pytest.mark.parametrize(
+@pytest.mark.parametrize(
     "flags, named",
     [
         (["--ocio-config", "/missing/config.ocio"], "/missing/config.ocio"),
@@ -930,7 +909,7 @@ def test_h9_plan_cache_variable_not_an_integer_exits_2(tmp_path, capsys, monkeyp
     assert not (tmp_path / "out").exists()
 
 
-@_h9_pytest.mark.parametrize("found", ["--config", "discovered"])
+@pytest.mark.parametrize("found", ["--config", "discovered"])
 def test_h9_binary_garbage_config_file_exits_2_naming_it(tmp_path, capsys, monkeypatch, found):
     """#14.9: a binary-garbage satbake.toml (given or found from the cwd): exit 2, file named."""
     config = tmp_path / "satbake.toml"
@@ -942,7 +921,7 @@ def test_h9_binary_garbage_config_file_exits_2_naming_it(tmp_path, capsys, monke
     assert not (tmp_path / "out").exists()
 
 
-@_h9_pytest.mark.parametrize("value", ["0", '"-5G"', '"0M"', "-1"])
+@pytest.mark.parametrize("value", ["0", '"-5G"', '"0M"', "-1"])
 def test_h9_nonpositive_max_memory_in_a_config_file_exits_2(tmp_path, capsys, value):
     """#14.9: ``max_memory = 0`` / ``-5G``: exit 2 naming the setting and file, not exit 3."""
     config = tmp_path / "bad.toml"
@@ -963,15 +942,15 @@ def test_h9_settings_api_rejects_the_same_values():
     from satbake.errors import SettingsError
 
     for bad in ({"padding": -1}, {"supersample": 0}, {"max_memory": 0}, {"max_memory": -5}):
-        with _h9_pytest.raises(SettingsError):
-            _H9Settings(**bad)
-    with _h9_pytest.raises(SettingsError, match="ocio_config"):
-        _H9Settings(ocio_config="/missing/config.ocio")
-    assert _H9Settings(padding=0, supersample=1).padding == 0
+        with pytest.raises(SettingsError):
+            Settings(**bad)
+    with pytest.raises(SettingsError, match="ocio_config"):
+        Settings(ocio_config="/missing/config.ocio")
+    assert Settings(padding=0, supersample=1).padding == 0
 
 
-@_h9_pytest.mark.parametrize("cache", [[], ["--no-cache"]])
-@_h9_pytest.mark.parametrize("below", [False, True])
+@pytest.mark.parametrize("cache", [[], ["--no-cache"]])
+@pytest.mark.parametrize("below", [False, True])
 def test_h9_out_is_an_existing_file_exits_5(tmp_path, capsys, cache, below):
     """#14.9: OUT (or a folder above it) is a file: exit 5 naming it, with or without the cache;
     the file is left as it was."""
@@ -991,7 +970,7 @@ def _h9_scene(path: Path, material: str) -> Path:
     return path
 
 
-@_h9_pytest.mark.parametrize(
+@pytest.mark.parametrize(
     "extensions",
     [
         '{"KHR_materials_clearcoat": 5}',
@@ -1016,11 +995,11 @@ def _h9_baked_chain(tmp_path: Path) -> Path:
     out = tmp_path / "out"
     args = ["bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, "--no-config", "-q"]
     args += ["--outputs", "faces,chain", "--chain-layouts", "dual-paraboloid", "--levels", "2"]
-    assert _h9_main([*args, "--format", "exr"]) == 0
+    assert main([*args, "--format", "exr"]) == 0
     return out / "sky"
 
 
-@_h9_pytest.mark.parametrize("damage", ["truncate", "garbage", "one part", "wrong size"])
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "one part", "wrong size"])
 def test_h9_verify_on_a_damaged_chain_file_exits_3_naming_it(tmp_path, capsys, damage):
     """#14.9: ``satbake verify`` on a damaged chain file (was ``KeyError: 'back'``): exit 3."""
     import OpenEXR
@@ -1050,35 +1029,35 @@ def test_h9_verify_on_a_damaged_chain_file_exits_3_naming_it(tmp_path, capsys, d
 
 def test_h9_verify_still_passes_on_an_intact_bake(tmp_path, capsys):
     out = _h9_baked_chain(tmp_path)
-    assert _h9_main(["verify", str(out), "--samples", "8"]) == 0
+    assert main(["verify", str(out), "--samples", "8"]) == 0
     assert "error" not in capsys.readouterr().err
 
 
 # item 5: NaN / infinite / out-of-range material factors
 
 
-@_h9_pytest.mark.parametrize("value", ["NaN", "Infinity", "-Infinity"])
+@pytest.mark.parametrize("value", ["NaN", "Infinity", "-Infinity"])
 def test_h5_unknown_roughness_keeps_every_chain_level_with_a_note(tmp_path, value):
     """#14.5: roughness NaN / inf is unknown: the full range [0, 1] (no level skipped), a note."""
     material = '{"name": "brass", "pbrMetallicRoughness": {"roughnessFactor": ' + value + "}}"
-    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    needs = analyse_scene(_h9_scene(tmp_path / "s.gltf", material))
     assert needs.roughness == ((0.0, 1.0),)
     assert any("brass" in n and "roughnessFactor" in n and "unknown" in n for n in needs.notes)
-    settings, skipped = needs.apply(_H9Settings())
+    settings, skipped = needs.apply(Settings())
     assert not [s for s in skipped if s["what"].startswith("chain")], skipped
     assert settings.roughness is None  # every level of the default 6 kept
 
 
-@_h9_pytest.mark.parametrize("value, clamped", [("-1", 0.0), ("5", 1.0), ("1e300", 1.0)])
+@pytest.mark.parametrize("value, clamped", [("-1", 0.0), ("5", 1.0), ("1e300", 1.0)])
 def test_h5_out_of_range_roughness_is_clamped_with_a_note(tmp_path, value, clamped):
     material = '{"name": "brass", "pbrMetallicRoughness": {"roughnessFactor": ' + value + "}}"
-    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    needs = analyse_scene(_h9_scene(tmp_path / "s.gltf", material))
     assert needs.roughness == ((clamped, clamped),)
     (note,) = [n for n in needs.notes if "roughnessFactor" in n]
     assert "brass" in note and "clamped" in note, note
 
 
-@_h9_pytest.mark.parametrize(
+@pytest.mark.parametrize(
     "material",
     [
         '{"name": "m", "pbrMetallicRoughness": {"metallicFactor": NaN}}',
@@ -1088,12 +1067,12 @@ def test_h5_out_of_range_roughness_is_clamped_with_a_note(tmp_path, value, clamp
 )
 def test_h5_unknown_metallic_or_diffuse_keeps_diffuse_outputs(tmp_path, material):
     """#14.5: NaN metallic / diffuse colour is unknown: diffuse lighting kept, with a note."""
-    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    needs = analyse_scene(_h9_scene(tmp_path / "s.gltf", material))
     assert needs.diffuse is True
     assert any("m:" in n and "unknown" in n for n in needs.notes), needs.notes
 
 
-@_h9_pytest.mark.parametrize(
+@pytest.mark.parametrize(
     "extension, lobe",
     [
         (
@@ -1108,7 +1087,7 @@ def test_h5_unknown_metallic_or_diffuse_keeps_diffuse_outputs(tmp_path, material
 def test_h5_unknown_extension_factors_take_the_safe_range(tmp_path, extension, lobe):
     """#14.5: NaN in an extension's factor: the safe choice (full range, coat kept), a note."""
     material = '{"name": "coat", "extensions": {' + extension + "}}"
-    needs = _h9_analyse(_h9_scene(tmp_path / "s.gltf", material))
+    needs = analyse_scene(_h9_scene(tmp_path / "s.gltf", material))
     assert lobe in needs.roughness, needs.roughness
     assert any("coat" in n and "unknown" in n for n in needs.notes), needs.notes
 
@@ -1120,7 +1099,7 @@ def test_h5_cli_prints_the_note_and_bakes_every_level(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["bake", str(_h9_probe(tmp_path)), "-o", str(out), *_H9_BAKE, "--no-config"]
     args += ["--scene", str(scene), "--outputs", "faces,chain", "--levels", "3", "--format", "exr"]
-    assert _h9_main(args) == 0
+    assert main(args) == 0
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert any(
@@ -1129,10 +1108,10 @@ def test_h5_cli_prints_the_note_and_bakes_every_level(tmp_path, capsys):
     manifest = json.loads((out / "sky" / "manifest.json").read_text())
     levels = sorted({e["roughness"] for e in manifest["files"] if e["role"] == "chain"})
     assert levels == [0.0, 0.5, 1.0]
-    assert not _h9_math.isnan(sum(levels))
+    assert not math.isnan(sum(levels))
 
 
-@_h9_pytest.mark.parametrize("garble", ["random", "header kept", "pages"])
+@pytest.mark.parametrize("garble", ["random", "header kept", "pages"])
 def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble):
     """#14.9: a garbled daemon state database: exit 3, one line naming it, OUT not locked after."""
     inbox, out = tmp_path / "inbox", tmp_path / "out"
@@ -1162,27 +1141,20 @@ def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble
 
 # --- item 10: doubtful cases, decided (docs/decisions.md) -----------------------------------------
 
-import subprocess as _d10_subprocess  # noqa: E402
-import sys as _d10_sys  # noqa: E402
-from pathlib import Path as _D10Path  # noqa: E402
-
-import numpy as _d10_np  # noqa: E402
 
 _D10_BAKE = ["--no-config", "--face-size", "16", "--orders", "1", "--backend", "cpu"]
 
 
-def _d10_cli(*args: str, cwd: _D10Path | None = None) -> _d10_subprocess.CompletedProcess[str]:
-    exe = _D10Path(_d10_sys.executable).with_name("satbake")
-    return _d10_subprocess.run(
-        [str(exe), *args], capture_output=True, text=True, timeout=60, cwd=cwd
-    )
+def _d10_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    exe = Path(sys.executable).with_name("satbake")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=60, cwd=cwd)
 
 
-def _d10_probe(path: _D10Path, pixels: _d10_np.ndarray) -> _D10Path:
+def _d10_probe(path: Path, pixels: np.ndarray) -> Path:
     from tests.probes import write_image
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_image(path, _d10_np.ascontiguousarray(pixels, _d10_np.float32))
+    return write_image(path, np.ascontiguousarray(pixels, np.float32))
 
 
 def _d10_error_line(stderr: str) -> str:
@@ -1194,7 +1166,7 @@ def _d10_error_line(stderr: str) -> str:
 def test_d10_verify_refuses_a_source_changed_since_the_bake(tmp_path):
     """#14.10: verify after the source changed: exit 3, one line naming it; the flag overrides."""
     sky = tmp_path / "sky.exr"
-    rng = _d10_np.random.default_rng(10)
+    rng = np.random.default_rng(10)
     _d10_probe(sky, rng.uniform(0.1, 2.0, (16, 32, 3)))
     out = tmp_path / "out"
     bake = _d10_cli("bake", str(sky), "-o", str(out), *_D10_BAKE, "--outputs", "irradiance")
@@ -1216,7 +1188,7 @@ def test_d10_verify_refuses_a_source_changed_since_the_bake(tmp_path):
 def test_d10_recursive_glob_over_out_skips_satbakes_own_files(tmp_path):
     """#14.10: ``**/*.exr`` over a tree holding OUT: only the real probe baked, a note per skip,
     the first bake's outputs byte-identical, exit 0; a cache folder elsewhere is skipped too."""
-    _d10_probe(tmp_path / "sky.exr", _d10_np.full((16, 32, 3), 1.5))
+    _d10_probe(tmp_path / "sky.exr", np.full((16, 32, 3), 1.5))
     args = [*_D10_BAKE, "--outputs", "faces,irradiance", "--format", "exr", "--json"]
     first = _d10_cli("bake", "sky.exr", "-o", "out", *args, cwd=tmp_path)
     assert first.returncode == 0, first.stderr
@@ -1243,7 +1215,7 @@ def test_d10_recursive_glob_over_out_skips_satbakes_own_files(tmp_path):
     third = _d10_cli("bake", "sky.exr", "-o", "out2", *args, *cache, cwd=tmp_path)
     assert third.returncode == 0, third.stderr
     (tmp_path / "cache" / "planted.exr").parent.mkdir(exist_ok=True)
-    _d10_probe(tmp_path / "cache" / "planted.exr", _d10_np.full((16, 32, 3), 1.0))
+    _d10_probe(tmp_path / "cache" / "planted.exr", np.full((16, 32, 3), 1.0))
     globs = ["cache/**/*.exr", "sky.exr"]
     fourth = _d10_cli("bake", *globs, "-o", "out2", *args, *cache, cwd=tmp_path)
     assert fourth.returncode == 0, fourth.stderr
@@ -1259,14 +1231,14 @@ def test_d10_an_alpha_only_exr_is_refused_not_baked_as_grey(tmp_path):
     out = tmp_path / "out"
     for channel in ("A", "Z"):
         probe = write_multipart(
-            tmp_path / f"{channel}.exr", [("", [channel], _d10_np.full((16, 32, 1), 2.0))]
+            tmp_path / f"{channel}.exr", [("", [channel], np.full((16, 32, 1), 2.0))]
         )
         run = _d10_cli("bake", str(probe), "-o", str(out), *_D10_BAKE)
         assert run.returncode == 3, run.stderr
         line = _d10_error_line(run.stderr)
         assert str(probe) in line and "no colour channel" in line, line
         assert not (out / channel).exists()
-    grey = write_multipart(tmp_path / "grey.exr", [("", ["Y"], _d10_np.full((16, 32, 1), 2.0))])
+    grey = write_multipart(tmp_path / "grey.exr", [("", ["Y"], np.full((16, 32, 1), 2.0))])
     run = _d10_cli("bake", str(grey), "-o", str(out), *_D10_BAKE)
     assert run.returncode == 0, run.stderr
 
@@ -1274,7 +1246,7 @@ def test_d10_an_alpha_only_exr_is_refused_not_baked_as_grey(tmp_path):
 def test_d10_one_absurd_texel_is_warned_about_naming_file_and_texel(tmp_path):
     """#14.10: a 1e30 texel mid-image: exit 0 (a warning, not a refusal), one warning line naming
     the file and the texel; a bright but plausible sun (1e6) gives no warning."""
-    pixels = _d10_np.full((16, 32, 3), 0.5)
+    pixels = np.full((16, 32, 3), 0.5)
     pixels[7, 13] = 1e30
     probe = _d10_probe(tmp_path / "hot.exr", pixels)
     run = _d10_cli("bake", str(probe), "-o", str(tmp_path / "out"), *_D10_BAKE)
@@ -1294,17 +1266,17 @@ def test_d10_a_probe_below_the_minimum_size_is_refused(tmp_path):
     in OUT; 8x4, the documented minimum, bakes.  A cross of 1-texel faces is refused too."""
     out = tmp_path / "out"
     for width, height in ((2, 1), (4, 2), (8, 2)):
-        probe = _d10_probe(tmp_path / f"s{width}x{height}.exr", _d10_np.ones((height, width, 3)))
+        probe = _d10_probe(tmp_path / f"s{width}x{height}.exr", np.ones((height, width, 3)))
         run = _d10_cli("bake", str(probe), "-o", str(out), *_D10_BAKE, "--projection", "equirect")
         assert run.returncode == 3, run.stderr
         line = _d10_error_line(run.stderr)
         assert str(probe) in line and "too small" in line and "8x4" in line, line
         assert not (out / probe.stem).exists()
-    cross = _d10_probe(tmp_path / "c.exr", _d10_np.ones((3, 4, 3)))
+    cross = _d10_probe(tmp_path / "c.exr", np.ones((3, 4, 3)))
     run = _d10_cli("bake", str(cross), "-o", str(out), *_D10_BAKE, "--projection", "cross-h")
     assert run.returncode == 3, run.stderr
     assert "too small" in _d10_error_line(run.stderr)
-    ok = _d10_probe(tmp_path / "s8x4.exr", _d10_np.ones((4, 8, 3)))
+    ok = _d10_probe(tmp_path / "s8x4.exr", np.ones((4, 8, 3)))
     run = _d10_cli("bake", str(ok), "-o", str(out), *_D10_BAKE)
     assert run.returncode == 0, run.stderr
 
@@ -1317,12 +1289,12 @@ def test_d10_bake_into_a_running_daemons_out_is_refused(tmp_path):
 
     inbox, out = tmp_path / "inbox", tmp_path / "out"
     inbox.mkdir()
-    _d10_probe(inbox / "sky.exr", _d10_np.full((16, 32, 3), 1.0))
-    exe = _D10Path(_d10_sys.executable).with_name("satbake")
-    daemon = _d10_subprocess.Popen(
+    _d10_probe(inbox / "sky.exr", np.full((16, 32, 3), 1.0))
+    exe = Path(sys.executable).with_name("satbake")
+    daemon = subprocess.Popen(
         [str(exe), "watch", str(inbox), "-o", str(out), "--settle", "0", *_D10_BAKE],
-        stdout=_d10_subprocess.DEVNULL,
-        stderr=_d10_subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
         text=True,
     )
     try:
@@ -1336,7 +1308,7 @@ def test_d10_bake_into_a_running_daemons_out_is_refused(tmp_path):
         before = {
             p.relative_to(out): p.read_bytes() for p in (out / "sky").rglob("*") if p.is_file()
         }
-        other = _d10_probe(tmp_path / "sky.exr", _d10_np.full((16, 32, 3), 3.0))
+        other = _d10_probe(tmp_path / "sky.exr", np.full((16, 32, 3), 3.0))
         run = _d10_cli("bake", str(other), "-o", str(out), *_D10_BAKE, "--force")
         assert run.returncode == 7, run.stderr
         line = _d10_error_line(run.stderr)
@@ -1361,7 +1333,7 @@ def test_d10_the_bake_side_lock_name_is_the_daemons():
 
 def test_d10_probes_in_plain_subfolders_of_out_still_bake(tmp_path):
     """#14.10: ``-o .`` with probes in ``probes/``: only satbake's folders are skipped."""
-    _d10_probe(tmp_path / "probes" / "sky.exr", _d10_np.full((16, 32, 3), 1.0))
+    _d10_probe(tmp_path / "probes" / "sky.exr", np.full((16, 32, 3), 1.0))
     run = _d10_cli("bake", "probes/*.exr", "-o", ".", *_D10_BAKE, "--json", cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     assert [r["probe"] for r in json.loads(run.stdout)["results"]] == ["probes/sky.exr"]

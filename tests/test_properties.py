@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from satbake import paraboloid as pb
@@ -126,8 +126,7 @@ def test_paraboloid_rim_seam_is_continuous(angle, eps):
 def test_padding_is_an_inversion_into_the_other_face(face, st_point):
     s, t = st_point
     r2 = s * s + t * t
-    if r2 <= 1.0 + 1e-9:
-        return
+    assume(r2 > 1.0 + 1e-9)  # a pad texel, outside the unit disc
     other = pb.BACK if face == pb.FRONT else pb.FRONT
     d = pb.face_to_dir(face, np.asarray(s), np.asarray(t))
     si, ti = s / r2, t / r2
@@ -246,14 +245,11 @@ def test_compiled_cpu_path_builds_the_reference_tables(image, encoding, data):
     """Bit-identical for wrap; float32 tables within the float error bound of the reference."""
     order, width = kernel_for(data.draw, image.shape[0])
     plan = sat.plan_encoding(image, order, encoding, width)
-    fast = cpu_fast.build_table(image, plan) if cpu_fast.AVAILABLE else None
-    ref = sat.reference_table(image, plan)
-    if fast is None:
-        return
+    fast = cpu_fast.build_table(image, plan)
     if encoding == "wrap":
-        assert np.array_equal(fast, ref)
-        return
-    tf = sat.SatTable(fast, plan)
-    got, want = tf.filter(width), sat.direct_filter(image, order, width)
-    ok = ~np.isnan(want)
-    assert np.all(np.abs(got - want)[ok] <= tf.error_bound(width, image)[ok])
+        assert np.array_equal(fast, sat.reference_table(image, plan))
+    else:
+        tf = sat.SatTable(fast, plan)
+        got, want = tf.filter(width), sat.direct_filter(image, order, width)
+        ok = ~np.isnan(want)
+        assert np.all(np.abs(got - want)[ok] <= tf.error_bound(width, image)[ok])

@@ -54,8 +54,6 @@ from satbake import native
 from satbake.sat import EncodingPlan
 
 ENCODINGS = ("paper", "wrap")
-AVAILABLE = True
-"""Always true: the sweeps are compiled ahead of time (satbake.native.sat_sweep)."""
 MAX_THREADS = 16
 MIN_BAND_ROWS = 64
 """Rows below which a table is built by one thread (thread start-up would dominate)."""
