@@ -75,8 +75,6 @@ class Runner:
             from satbake.backends.cl import CLBackend
 
             self.backend = CLBackend()
-        elif name == "cpu-fast" and not cpu_fast.AVAILABLE:
-            raise ImportError("numba is not installed")
 
     def device(self) -> str:
         if self.backend is not None:
