@@ -154,12 +154,9 @@ def machine_info(runners: dict[str, Runner]) -> dict[str, Any]:
         "cores": os.cpu_count(),
         "numpy": np.__version__,
     }
-    try:
-        import numba
+    from satbake.native import build_info
 
-        info["numba"] = numba.__version__
-    except ImportError:
-        info["numba"] = None
+    info["kernels"] = f"compiled for {build_info.ISA or 'default'} by {build_info.COMPILER}"
     for name, runner in runners.items():
         info[f"device_{name}"] = runner.device()
     gl = runners.get("gl-scan") or runners.get("gl-rd")
@@ -324,7 +321,8 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Machine: {m['cpu_model']}, {m['cores']} cores, {m['platform']}; "
         f"GL: {m.get('gl_renderer')}; CL: {m.get('cl_device')}; numpy {m['numpy']}, "
-        f"numba {m.get('numba')}. Load average before / after: {m['load_average_before']} / "
+        f"kernels {m.get('kernels', 'numba ' + str(m.get('numba')))}. "
+        f"Load average before / after: {m['load_average_before']} / "
         f"{m['load_average_after']} (1, 5, 15 min; other jobs share this machine); "
         f"{m['wall_s']} s in all.",
         "",

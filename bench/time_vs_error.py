@@ -17,10 +17,10 @@ error per direction ``|est - ref|_1 / |ref|_1`` over RGB.
   its EXR levels, which the peer has no counterpart for, uncompressed: ``--exr-compression
   none``) timed two ways: one cold process per probe, and batch mode (one ``satbake bake`` over
   8 probes, the shared probes repeated; wall time / 8); each the median of 5 runs (all in the
-  JSON).  One untimed warm-up run first fills numba's on-disk cache (as any second run on a
-  machine finds it), and the sources are byte-compiled first (as an installed package is); the
-  peer gets one untimed warm-up too.  Every timed run of either tool starts after ``os.sync``
-  (untimed), so earlier runs' outputs are not written back to disk during it.
+  JSON).  One untimed warm-up run first fills the caches (BRDF LUT, page cache; as any second
+  run on a machine finds them), and the sources are byte-compiled first (as an installed
+  package is); the peer gets one untimed warm-up too.  Every timed run of either tool starts
+  after ``os.sync`` (untimed), so earlier runs' outputs are not written back to disk during it.
 
 Writes ``time_vs_error.{md,json}`` and ``time_vs_error_<probe>.png`` to ``--out`` (default
 ``bench/results``) and prints the table.  ``--quick``: satbake only (cpu backend), one probe,
@@ -481,7 +481,7 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
             f"max {row['max'] * 100:8.2f} %  (load {row['load'][0]})"
         )
 
-    # Warm-ups (untimed): numba's cache for each quality, the peer's pipeline cache.
+    # Warm-ups (untimed): satbake's caches for each quality, the peer's pipeline cache.
     first = grid.probes[0]
     for quality in sorted({v.quality for v in grid.variants}):
         v = next(x for x in grid.variants if x.quality == quality)
@@ -491,7 +491,7 @@ def run(grid: Grid, work: Path) -> dict[str, Any]:
             failures,
             [inputs / f"{first}.exr"],
             work / "warm",
-            64,  # compiles the same numba functions as any size
+            64,  # fills the same caches as any size
             v,
         )
     peer_cwd = work / "peer"
