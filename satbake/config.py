@@ -66,7 +66,9 @@ class PipelineOptions:
 
     ``jobs`` None: one worker per CPU.  ``cache_dir`` None: ``OUT/.satbake-cache``.  ``settle``,
     ``poll_interval``, ``retry_delay`` in seconds (``satbake watch``); ``grace`` is how long a
-    stopping daemon lets running bakes finish before abandoning them.
+    stopping daemon lets running bakes finish before abandoning them; ``quarantine_after`` how
+    long a file that fails to read must have stayed unchanged before it is quarantined (None:
+    ``max(5 x settle, 10)``; a writer that pauses is waited for that long).
     """
 
     jobs: int | None = None
@@ -78,6 +80,7 @@ class PipelineOptions:
     retry_delay: float = 5.0
     max_attempts: int = 5
     grace: float = 5.0
+    quarantine_after: float | None = None
 
     def __post_init__(self) -> None:
         if self.jobs is not None and self.jobs < 1:
@@ -87,6 +90,8 @@ class PipelineOptions:
                 raise SettingsError(f"{name} must be >= 0, not {getattr(self, name)}")
         if self.max_attempts < 1:
             raise SettingsError(f"max_attempts must be >= 1, not {self.max_attempts}")
+        if self.quarantine_after is not None and not self.quarantine_after >= 0:
+            raise SettingsError(f"quarantine_after must be >= 0, not {self.quarantine_after}")
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,18 @@ content, across restarts.  Guarantees (each has a test in ``tests/test_watch.py`
   (:func:`satbake.writers.staged_directory`); stale staging folders of interrupted jobs are removed.
 * **Bad input is quarantined.**  Unreadable, truncated, NaN, empty or non-probe files move to
   ``OUT/failed/`` with ``<name>.error.txt`` saying why; the daemon keeps going.
+* **A paused writer is not quarantined.**  A file that fails as bad input but was modified less
+  than ``quarantine_after`` seconds ago (default ``max(5 x settle, 10)``) is held: it is watched
+  again, settles again when it stops changing and is baked again (a ``held`` event).  Only a
+  file unchanged for that whole window that still fails is quarantined.
 * **Transient failures are retried** (disk full, no backend, a crashed worker): after
   ``retry_delay`` seconds, doubling, up to ``max_attempts`` (then a crashing input is quarantined;
   a write failure waits for new content or a restart).
 * **Stays inside its folders.**  Symlinks are followed only when their target is inside INBOX
-  (others are quarantined as refused); output names are sanitised; nothing is written outside OUT
-  except moving bad inputs out of INBOX.  One daemon per OUT (an exclusive lock).
+  (others are quarantined as refused); output folders follow :mod:`satbake.naming` (one safe,
+  unique folder directly inside OUT, never the daemon's own ``failed``/work folders), and the
+  name given to an input is persisted; nothing is written outside OUT except moving bad inputs
+  out of INBOX.  One daemon per OUT (an exclusive lock).
 * **Clean stop.**  :meth:`Watcher.stop` (SIGTERM / SIGINT in the CLI) lets running bakes finish
   for ``grace`` seconds, then kills them; their rows go back to the queue.
 """
@@ -43,10 +49,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import IO, Any
 
-from satbake import __version__
+from satbake import __version__, naming
 from satbake.batch import PROBE_SUFFIXES, BakeResult, Job, WorkerPool, estimate_memory
 from satbake.cache import CACHE_DIRNAME, output_settings
 from satbake.errors import ProbeError, SatbakeError, SettingsError
@@ -86,6 +92,16 @@ class WatchOptions:
     grace: float = 5.0
     cache: bool = True
     cache_dir: str | None = None
+    # A file that fails as bad input is quarantined only once it has been unchanged this long
+    # (by its mtime, or as seen by the daemon); None: max(5 * settle, 10) seconds.
+    quarantine_after: float | None = None
+
+    @property
+    def hold_window(self) -> float:
+        """Seconds a failing file must stay unchanged before it is quarantined."""
+        if self.quarantine_after is not None:
+            return max(0.0, self.quarantine_after)
+        return max(5.0 * self.settle, 10.0)
 
 
 class EventLog:
@@ -123,13 +139,21 @@ class EventLog:
 
 
 def sanitise(component: str, fallback: str = "probe") -> str:
-    """A safe file-name component: letters, digits, ``._-``; no leading dot or dash; <= 100."""
+    """A safe file-name component: letters, digits, ``._-``; no leading dot or dash; <= 100.
+
+    For file names inside ``OUT/failed/`` and the work folder; output folder names come from
+    :mod:`satbake.naming` (:meth:`Watcher._dest`)."""
     chars = [c if (c.isalnum() or c in "._-") and c.isprintable() else "_" for c in component]
     text = "".join(chars).lstrip(".-")
     for run in ("__", ".."):
         while run in text:
             text = text.replace(run, run[0])
     return text[:100] or fallback
+
+
+def _stem_key(name: str) -> str:
+    """What :func:`satbake.naming.plan` groups colliding inputs by: the cleaned stem's key."""
+    return naming.key(naming.clean(PurePath(name.replace("{face}", "")).stem))
 
 
 def _within(path: Path, folder: Path) -> bool:
@@ -161,6 +185,7 @@ class _Candidate:
     stat: tuple[int, int, int]  # size, mtime_ns, inode
     since: float  # clock time the stat was first seen unchanged
     closed: bool = False  # close-after-write seen since the last change
+    hold: float = float("-inf")  # held after a failed read: not taken before this clock time
 
 
 class _State:
@@ -218,7 +243,8 @@ class Watcher:
     """The daemon loop.  :meth:`run` until :meth:`stop` (or, with ``once``, until idle).
 
     ``clock`` (monotonic seconds) is injectable, and :meth:`step` runs one iteration, so tests can
-    drive settle and retry timing without sleeping.
+    drive settle and retry timing without sleeping.  ``wall_clock`` (seconds since the epoch, what
+    file mtimes are compared with) is injectable too; a fake one advances with the fake ``clock``.
     """
 
     def __init__(
@@ -231,12 +257,14 @@ class Watcher:
         needs: Any = None,
         log: Callable[..., None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         self.inbox = Path(inbox).resolve()
         self.out = Path(out).resolve()
         self.options = options or WatchOptions()
         self.log: Callable[..., None] = log or EventLog()
         self.clock = clock
+        self.wall_clock = wall_clock
         self.needs = needs
         effective = needs.apply(settings)[0] if needs is not None else settings
         self.settings = effective  # what is baked (keys, estimates)
@@ -255,15 +283,37 @@ class Watcher:
         self._candidates: dict[str, _Candidate] = {}
         self._known: dict[str, tuple[int, int, int]] = {}  # taken files, by their stat key
         self._running: dict[str, tuple[Job, Path]] = {}  # name -> (job, snapshot)
+        # Held after a failed read while maybe still being written: name -> (stat, clock time
+        # this content was first held).
+        self._held: dict[str, tuple[tuple[int, int, int], float]] = {}
+        self._named: dict[str, list[str]] | None = None  # stem key -> input names with a folder
+        self._taken: set[str] = set()  # folders directly inside OUT that inputs own
         self._last_scan = -1e18
         self._observer: Any = None
         self._stop_deadline: float | None = None
         self._lock_fd: int | None = None
-        self.counts = {"baked": 0, "quarantined": 0, "retried": 0, "abandoned": 0, "refused": 0}
+        self.counts = {
+            "baked": 0,
+            "quarantined": 0,
+            "retried": 0,
+            "abandoned": 0,
+            "refused": 0,
+            "held": 0,
+        }
         cache_dir = None
         if self.options.cache:
             cache_dir = self.options.cache_dir or str(self.out / CACHE_DIRNAME)
         self._cache_dir = cache_dir
+        # Names directly inside OUT that no input may take (compared case-folded by the policy).
+        self._reserved = [
+            FAILED_DIR,
+            WORK_DIR,
+            WORK_DIR.lstrip("."),
+            STATE_NAME,
+            LOCK_NAME,
+            CACHE_DIRNAME,
+            *naming.reserved_in(self.out, cache_dir),
+        ]
         self._acquire()
         try:
             self.state = _State(self.out / STATE_NAME)
@@ -424,7 +474,7 @@ class Watcher:
         for path, closed in dirty.items():
             self._observe(path, now, closed=closed)
         if full:  # forget what is gone
-            for table in (self._candidates, self._known):
+            for table in (self._candidates, self._known, self._held):
                 for name in [n for n in table if not os.path.lexists(self.inbox / n)]:
                     del table[name]
 
@@ -482,6 +532,8 @@ class Watcher:
                 continue
             ready = now - seen.since >= self.options.settle
             if not ready and not (self.options.close_write and seen.closed):
+                continue
+            if now < seen.hold:  # held after a failed read: give a paused writer its window
                 continue
             del self._candidates[name]
             self._known[name] = key
@@ -566,6 +618,7 @@ class Watcher:
             "ORDER BY next_try, name",
             (time.time(),),
         ).fetchall()
+        self._name([n for n, _, _ in rows if os.path.lexists(self.inbox / n)])
         for name, sha, attempts in rows:
             if name in self._running or self.stop_event.is_set():
                 continue
@@ -660,6 +713,7 @@ class Watcher:
                     "INSERT INTO history VALUES (NULL, ?, ?, 'baked', ?, '', ?, ?)",
                     (name, sha, job.out, result.seconds, time.time()),
                 )
+            self._held.pop(name, None)
             self.counts["baked"] += 1
             self.log(
                 "baked",
@@ -671,7 +725,8 @@ class Watcher:
                 backend=result.backend,
             )
         elif result.exit_code in BAD_INPUT_CODES:
-            self._quarantine(name, sha, error, kind=result.error_kind)
+            if not self._hold(name, sha, error):
+                self._quarantine(name, sha, error, kind=result.error_kind)
         elif attempts >= self.options.max_attempts:
             if result.exit_code in TRANSIENT_CODES:
                 with self.state.transaction() as db:
@@ -704,6 +759,49 @@ class Watcher:
             )
         self.counts["retried"] += 1
         self.log("retry", "warning", name=name, attempt=attempts, in_seconds=delay, error=error)
+
+    def _hold(self, name: str, sha: str, error: str) -> bool:
+        """A bad-input result: if the file may still be being written, watch it again (True).
+
+        The file counts as unchanged for ``max(wall clock - its mtime, clock - when the daemon
+        first held these exact stats)``; below :attr:`WatchOptions.hold_window` it goes back to
+        the candidates, not to be taken before the window has passed (sooner if it changes: then
+        it settles again as usual).  The daemon's own measure bounds the wait when an mtime is in
+        the future (a network share's clock ahead of ours).
+        """
+        path = self.inbox / name
+        found = _stat(path)
+        if found is None:  # gone: nothing to wait for
+            return False
+        key, _ = found
+        now = self.clock()
+        window = self.options.hold_window
+        previous = self._held.get(name)
+        held_at = previous[1] if previous is not None and previous[0] == key else now
+        age = self.wall_clock() - key[1] / 1e9
+        unchanged = max(age, now - held_at)
+        if unchanged >= window:
+            return False
+        self._held[name] = (key, held_at)
+        with self.state.transaction() as db:
+            db.execute("DELETE FROM jobs WHERE name = ?", (name,))
+        self._known.pop(name, None)
+        self._candidates[name] = _Candidate(key, now, hold=now + window - unchanged)
+        self.counts["held"] += 1
+        self.log(
+            "held",
+            "warning",
+            name=name,
+            sha256=sha,
+            modified_s_ago=round(age, 3),
+            quarantine_after=window,
+            retry_in_s=round(window - unchanged, 3),
+            why="fails to read as a probe but was modified recently (a writer may have paused): "
+            "watching it again; quarantined only if it stays unchanged for "
+            f"{window:g} s and still fails",
+            error=error,
+        )
+        return True
 
     # -- quarantine ---------------------------------------------------------------------------
 
@@ -752,6 +850,7 @@ class Watcher:
                 )
             db.execute("DELETE FROM jobs WHERE name = ?", (name,))
             db.execute("DELETE FROM stats WHERE name = ?", (name,))
+        self._held.pop(name, None)
         self.counts["quarantined"] += 1
         self.log(
             "quarantined",
@@ -778,23 +877,59 @@ class Watcher:
     # -- naming -------------------------------------------------------------------------------
 
     def _dest(self, name: str) -> Path:
-        """``OUT/<sanitised folders>/<sanitised stem>``, unique per input name, persisted."""
+        """``OUT/<folder>`` for the input ``name``: its persisted folder, or a new one."""
         row = self.state.one("SELECT dest FROM dests WHERE name = ?", name)
         if row is not None:
             return self.out / row[0]
-        parts = [sanitise(p, "folder") for p in Path(name).parts[:-1]]
-        stem = sanitise(Path(name).stem)
-        if not parts and stem in (FAILED_DIR, WORK_DIR.lstrip(".")):
-            stem += "_"
-        suffix = sanitise(Path(name).suffix.lstrip("."), "")
-        for n in range(1, 10_000):
-            leaf = stem if n == 1 else (f"{stem}-{suffix}" if n == 2 and suffix else f"{stem}-{n}")
-            dest = "/".join([*parts, leaf])
-            if self.state.one("SELECT name FROM dests WHERE dest = ?", dest) is None:
-                with self.state.transaction() as db:
-                    db.execute("INSERT INTO dests VALUES (?, ?)", (dest, name))
-                return self.out / dest
-        raise SettingsError(f"{name}: no free output name")  # pragma: no cover
+        return self._name([name])[name]
+
+    def _name(self, names: list[str]) -> dict[str, Path]:
+        """Give folders to the inputs of ``names`` that have none, through one call of
+        :func:`satbake.naming.plan`, and persist them (the same folder across restarts, whatever
+        arrives later); returns ``{name: OUT/folder}`` for the new ones.
+
+        The policy sees the new inputs beside every input already named with the same cleaned
+        stem (so colliding stems get their distinguishing parent folders, as in ``satbake
+        bake``), with every folder already given and the daemon's own names reserved.  So each
+        folder is one safe component directly inside OUT (never OUT, its parent, a hidden name,
+        ``failed`` or the work folder), and never another input's folder, compared case-folded.
+        Inputs queued together are named together, order-independently, as a batch is;
+        a folder once given is never taken back.  Folders persisted by older versions
+        (``sub/sky``) are kept; their first component is reserved.
+        """
+        named = self._named_index()
+        new = [
+            n
+            for n in dict.fromkeys(names)
+            if self.state.one("SELECT 1 FROM dests WHERE name = ?", n) is None
+        ]
+        if not new:
+            return {}
+        stems = {n: _stem_key(n) for n in new}
+        others = [o for stem in dict.fromkeys(stems.values()) for o in named.get(stem, [])]
+        planned = naming.plan([*new, *others], [*self._reserved, *self._taken])[: len(new)]
+        # plan() never gives a reserved name, so never a folder another input owns.
+        with self.state.transaction() as db:
+            rows = [(p.name, n) for n, p in zip(new, planned, strict=True)]
+            db.executemany("INSERT INTO dests VALUES (?, ?)", rows)
+        given = {}
+        for n, p in zip(new, planned, strict=True):
+            named.setdefault(stems[n], []).append(n)
+            self._taken.add(p.name)
+            given[n] = self.out / p.name
+            if p.renamed:
+                self.log("named", name=n, dest=str(given[n]), why=p.renamed)
+        return given
+
+    def _named_index(self) -> dict[str, list[str]]:
+        """Inputs that have a folder, by stem key, and the folders they own (loaded once)."""
+        if self._named is None:
+            self._named = {}
+            rows = self.state.db.execute("SELECT dest, name FROM dests ORDER BY rowid").fetchall()
+            for _, name in rows:
+                self._named.setdefault(_stem_key(name), []).append(name)
+            self._taken = set(naming.reserved_in(self.out, *(self.out / d for d, _ in rows)))
+        return self._named
 
     def _remove_staging(self, dest: Path) -> None:
         for leftover in dest.parent.glob(f".{dest.name}.*.partial"):
@@ -835,7 +970,7 @@ class Watcher:
     def _next_delay(self, now: float) -> float:
         delays = [self.options.poll_interval if self.options.poll else 1.0]
         for seen in self._candidates.values():
-            delays.append(seen.since + self.options.settle - now)
+            delays.append(max(seen.since + self.options.settle, seen.hold) - now)
         row = self.state.one("SELECT MIN(next_try) FROM jobs WHERE status = 'queued'")
         if row and row[0]:
             delays.append(row[0] - time.time())

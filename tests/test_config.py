@@ -172,3 +172,19 @@ def test_light_names_repeat_their_owners():
     assert settings.BACKEND_NAMES == backends.BACKEND_NAMES
     assert paraboloid.padding_for is settings.padding_for
     assert cache.CACHE_DIRNAME == config.CACHE_DIRNAME
+
+
+def test_quarantine_after_from_a_file_the_environment_or_the_flag(tmp_path, capsys):
+    """The daemon's hold window (docs/decisions.md 30) is a pipeline option like ``settle``."""
+    file = _write(tmp_path / "satbake.toml", "[pipeline]\nquarantine_after = 30\n")
+    assert load_config(file, env={}).options.quarantine_after == 30.0
+    env = {"SATBAKE_QUARANTINE_AFTER": "12.5"}
+    assert load_config(file, env=env).options.quarantine_after == 12.5
+    assert load_config(None, env={}).options.quarantine_after is None  # max(5 x settle, 10)
+    with pytest.raises(SettingsError, match="quarantine_after"):
+        load_config(None, env={"SATBAKE_QUARANTINE_AFTER": "-1"})
+    inbox, out = tmp_path / "in", tmp_path / "out"
+    inbox.mkdir()
+    code = main(["watch", str(inbox), "-o", str(out), "--once", "--quarantine-after", "-1"])
+    assert code == exitcodes.USAGE
+    assert "quarantine_after" in capsys.readouterr().err

@@ -255,11 +255,23 @@ def _drop(source: Path, inbox: Path, name: str | None = None) -> Path:
 
 
 class FakeClock:
+    """The daemon's monotonic clock; :meth:`wall` is its wall clock, advancing with it (files
+    written now have an mtime of about ``wall()``, and age as ``now`` is moved on)."""
+
     def __init__(self) -> None:
         self.now = 1000.0
+        self.epoch = time.time() - self.now
 
     def __call__(self) -> float:
         return self.now
+
+    def wall(self) -> float:
+        return self.epoch + self.now
+
+    def touch(self, path: Path, seconds_ago: float = 0.0) -> None:
+        """Set ``path``'s mtime to the fake wall clock, ``seconds_ago`` before it."""
+        stamp = int((self.wall() - seconds_ago) * 1e9)
+        os.utime(path, ns=(stamp, stamp))
 
 
 def _watcher(inbox: Path, out: Path, clock: FakeClock, **options: Any) -> Watcher:
@@ -272,7 +284,7 @@ def _watcher(inbox: Path, out: Path, clock: FakeClock, **options: Any) -> Watche
         **{"settle": 2.0, "poll": True, "poll_interval": 0.0, "jobs": 0, "once": True, **options}
     )
     settings = Settings(face_size=16, backend="cpu", outputs=("faces", "sat"))
-    watcher = Watcher(inbox, out, settings, opts, log=log, clock=clock)
+    watcher = Watcher(inbox, out, settings, opts, log=log, clock=clock, wall_clock=clock.wall)
     watcher.events = events  # type: ignore[attr-defined]
     return watcher
 
@@ -352,12 +364,213 @@ def test_names_are_sanitised_and_nothing_is_written_outside_out(tmp_path):
         clock.now += 5
         watcher.step()
     watcher.close()
-    expected = ["rf", "a_b_c_d_", "ünï_cødé", "failed_", "sky", "sky-tif", "sub/sky"]
+    # satbake.naming's policy, one folder directly inside OUT each; taken in name order.
+    expected = ["rf", "a_b_c__d_", "ünï_cødé", "failed-2", "sky", "sky-2", "sub_sky"]
     assert _outputs(out) == sorted(expected)
     assert all(p.resolve().is_relative_to(out.resolve()) for p in out.rglob("*"))
     assert elsewhere() == before, "something was written outside OUT"
     assert sanitise("../../etc/passwd") == "_._etc_passwd" and sanitise("...") == "probe"
     _figures("names", len(names) + 1, out, ignored=2)
+
+
+def _events(watcher: Watcher, kind: str) -> list[dict[str, Any]]:
+    return [e for e in watcher.events if e["event"] == kind]  # type: ignore[attr-defined]
+
+
+def _garbage(path: Path, seed: int = 7) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(bytes(np.random.default_rng(seed).integers(0, 256, 4000, dtype=np.uint8)))
+    return path
+
+
+def test_a_writer_that_pauses_past_settle_is_held_not_quarantined_then_baked(tmp_path):
+    """Half an EXR, then a pause longer than settle: held (not quarantined), baked once whole."""
+    inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
+    inbox.mkdir()
+    whole = _exr(tmp_path / "whole.exr", 1.0, size=(64, 32)).read_bytes()
+    probe = inbox / "slow.exr"
+    probe.write_bytes(whole[: len(whole) // 2])  # the writer pauses half-way
+    clock.touch(probe)
+    watcher = _watcher(inbox, out, clock)  # settle 2 s
+    assert watcher.options.hold_window == 10.0  # max(5 x settle, 10 s)
+    watcher.step()
+    clock.now += 2.5
+    watcher.step()  # settled, tried, fails to read
+    assert len(_events(watcher, "bake-start")) == 1
+    (held,) = _events(watcher, "held")
+    assert held["name"] == "slow.exr" and held["quarantine_after"] == 10.0
+    assert held["retry_in_s"] == pytest.approx(7.5, abs=0.01)
+    for _ in range(2):  # the writer is still paused: 7.5 s in all, well past settle
+        clock.now += 2.5
+        watcher.step()
+        assert not _events(watcher, "quarantined") and probe.exists()
+    assert not (out / "failed").exists()
+    with probe.open("ab") as handle:  # the writer comes back and finishes the file
+        handle.write(whole[len(whole) // 2 :])
+    clock.touch(probe)
+    watcher.step()  # it changed: it settles again, as any new file does
+    assert _baked(watcher) == []
+    clock.now += 2.5
+    watcher.step()
+    watcher.close()
+    assert _baked(watcher) == ["slow.exr"] and not _events(watcher, "quarantined")
+    import hashlib
+
+    manifest = read_manifest(out / "slow")
+    assert manifest["input"]["sha256"] == hashlib.sha256(whole).hexdigest()
+    assert not (out / "failed").exists() and probe.exists()
+    assert [o for _, _, o in _history(out)] == ["baked"]
+    _figures("paused writer", 1, out, held=1)
+
+
+@pytest.mark.parametrize(
+    ("options", "window"),
+    [({}, 10.0), ({"quarantine_after": 6.0}, 6.0), ({"settle": 3.0}, 15.0)],
+    ids=["default", "quarantine_after=6", "settle=3"],
+)
+def test_garbage_that_never_changes_is_quarantined_only_after_the_window(tmp_path, options, window):
+    inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
+    inbox.mkdir()
+    junk = _garbage(inbox / "junk.exr")
+    clock.touch(junk)
+    start = clock.now
+    watcher = _watcher(inbox, out, clock, **options)
+    assert watcher.options.hold_window == window
+    watcher.step()
+    clock.now += watcher.options.settle + 0.5
+    watcher.step()
+    assert len(_events(watcher, "held")) == 1 and not _events(watcher, "quarantined")
+    while clock.now + 0.5 < start + window:  # unchanged, but not yet for the whole window
+        clock.now += 0.5
+        watcher.step()
+        assert not _events(watcher, "quarantined"), clock.now - start
+        assert junk.exists() and not (out / "failed").exists()
+    clock.now = start + window + 0.01
+    watcher.step()
+    watcher.close()
+    (quarantined,) = _events(watcher, "quarantined")
+    assert quarantined["name"] == "junk.exr" and not junk.exists()
+    assert (out / "failed" / "junk.exr").exists()
+    assert "junk.exr" in (out / "failed" / "junk.exr.error.txt").read_text()
+    assert len(_events(watcher, "bake-start")) == 2, "read once settled, once after the window"
+    _figures(f"garbage, window {window:g} s", 1, out, held=1)
+
+
+def test_an_old_bad_file_is_quarantined_at_once_and_a_future_mtime_waits_one_window(tmp_path):
+    """Only a recently modified file is held; an mtime ahead of our clock (a share's clock)
+    holds it for one window as the daemon itself counts, never longer."""
+    inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
+    inbox.mkdir()
+    old = _garbage(inbox / "old.exr", 1)
+    clock.touch(old, seconds_ago=3600)
+    ahead = _garbage(inbox / "ahead.exr", 2)
+    clock.touch(ahead, seconds_ago=-3600)
+    watcher = _watcher(inbox, out, clock)
+    watcher.step()
+    clock.now += 2.5
+    watcher.step()
+    assert [e["name"] for e in _events(watcher, "quarantined")] == ["old.exr"]
+    assert [e["name"] for e in _events(watcher, "held")] == ["ahead.exr"]
+    failed_at = clock.now
+    while clock.now + 0.5 < failed_at + 10.0:
+        clock.now += 0.5
+        watcher.step()
+    assert [e["name"] for e in _events(watcher, "quarantined")] == ["old.exr"]
+    clock.now = failed_at + 10.01
+    watcher.step()
+    watcher.close()
+    assert [e["name"] for e in _events(watcher, "quarantined")] == ["old.exr", "ahead.exr"]
+    assert sorted(p.name for p in (out / "failed").iterdir() if p.suffix == ".exr") == [
+        "ahead.exr",
+        "old.exr",
+    ]
+
+
+def test_output_folders_follow_the_naming_policy_and_stay_the_same_after_a_restart(tmp_path):
+    """satbake.naming for the daemon: one distinct folder directly inside OUT per input, whatever
+    the sanitiser drops, never the daemon's own folders (case-folded); persisted across restarts."""
+    inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
+    names = [
+        "sky.exr",
+        "-sky.exr",  # the cleaner drops leading dashes and trailing dots: all "sky"
+        "--sky.exr",
+        "sky..exr",
+        "sky .exr",
+        "a b.exr",  # characters replaced by "_": all "a_b"
+        "a;b.exr",
+        "a_b.exr",
+        "-.exr",  # nothing left: "probe"
+        "probe.exr",
+        "failed.exr",  # the daemon's reserved folders, in any case
+        "FAILED.exr",
+        "sub/failed.exr",
+        "satbake-work.exr",
+        "Satbake-Work.exr",
+    ]
+    for i, name in enumerate(names):
+        _exr(inbox / name, 1.0 + i)
+    for hidden in ("..exr", "...exr", ".exr"):  # hidden files are never inputs
+        (inbox / hidden).write_bytes((inbox / "sky.exr").read_bytes())
+    watcher = _watcher(inbox, out, clock)
+    for _ in range(3):
+        clock.now += 5
+        watcher.step()
+    dests = {e["name"]: Path(e["dest"]) for e in _events(watcher, "baked")}
+    assert sorted(dests) == sorted(names)
+    from satbake.naming import key
+
+    def check(folders: list[Path]) -> None:
+        assert len({key(f.name) for f in folders}) == len(folders), folders
+        for folder in folders:
+            assert folder.parent == out.resolve() and folder != out.resolve(), folder
+            assert not folder.name.startswith(".") and folder.name not in (".", "..")
+            assert key(folder.name) not in {"failed", "satbake-work", ".satbake-work"}, folder
+
+    check(list(dests.values()))
+    assert {n: d.name for n, d in dests.items()} == {
+        "sky.exr": "sky",  # a name that is its own stem keeps it
+        "--sky.exr": "sky-2",
+        "-sky.exr": "sky-3",
+        "sky..exr": "sky-4",
+        "sky .exr": "sky_",
+        "a_b.exr": "a_b",
+        "a b.exr": "a_b-2",
+        "a;b.exr": "a_b-3",
+        "probe.exr": "probe",
+        "-.exr": "probe-2",
+        "FAILED.exr": "FAILED-2",
+        "failed.exr": "failed-3",
+        "sub/failed.exr": "sub_failed",
+        "Satbake-Work.exr": "Satbake-Work-2",
+        "satbake-work.exr": "satbake-work-3",
+    }
+    assert _outputs(out) == sorted(d.name for d in dests.values())
+    assert not any((out / h).exists() for h in ("probe-5", "exr")), "a hidden file was baked"
+    # Names no scan hands over still get safe folders (defence in depth).
+    odd = [watcher._dest(n) for n in ("..exr", "...exr", ".exr", "..", "x/../..exr")]
+    check([*dests.values(), *odd])
+    watcher.close()
+
+    # An older daemon's nested folder stays its input's and reserves its first component.
+    db = sqlite3.connect(out / STATE_NAME)
+    with db:
+        db.execute("INSERT INTO dests VALUES ('deep/sky', 'deep/old.exr')")
+    db.close()
+    for i, name in enumerate(names):  # new content for every input, and newcomers
+        _exr(inbox / name, 50.0 + i)
+    for name in ("Sky.exr", "deep.exr", "new/sky.exr"):
+        _exr(inbox / name, 90.0)
+    restarted = _watcher(inbox, out, clock)
+    for _ in range(3):
+        clock.now += 5
+        restarted.step()
+    restarted.close()
+    again = {e["name"]: Path(e["dest"]) for e in _events(restarted, "baked")}
+    assert {n: again[n] for n in names} == dests, "a restart renamed an output folder"
+    assert again["deep.exr"].name == "deep-2" and again["new/sky.exr"].name == "new_sky"
+    assert key(again["Sky.exr"].name) not in {key(d.name) for d in dests.values()}
+    check([*again.values(), *odd])
+    _figures("naming policy", len(names) + 3, out, versions=2)
 
 
 def test_the_daemon_records_what_a_scene_or_flag_skipped(tmp_path):
@@ -531,8 +744,12 @@ def test_bad_inputs_are_quarantined_with_the_reason_and_the_daemon_goes_on(tmp_p
         for name, (content, _) in cases.items():
             (tmp_path / f"drop-{name}").write_bytes(content)
             _drop(tmp_path / f"drop-{name}", inbox, name)
-        quarantined = d.wait_events("quarantined", len(cases), 30)
+        # Fresh files that fail to read are held for a writer that may have paused (10 s at this
+        # settle), then quarantined; a wrong file type is quarantined at once.
+        quarantined = d.wait_events("quarantined", len(cases), 45)
         assert d.proc.poll() is None, "the daemon died on bad input"
+        held = {e["name"] for e in d.events("held")}
+        assert "truncated.exr" in held and "empty.exr" in held and "notes.txt" not in held
         _drop(_exr(tmp_path / "after.exr", 3.0), inbox)
         d.wait_events("baked", 1, 30)
         assert d.stop()[0] == 0

@@ -46,6 +46,13 @@ def register(sub: Any) -> None:
     daemon.add_argument(
         "--close-write", action="store_true", help="take a file at close-after-write (inotify)"
     )
+    daemon.add_argument(
+        "--quarantine-after",
+        type=float,
+        metavar="S",
+        help="a file that fails to read is quarantined once unchanged this long; before, it is "
+        "waited for (a paused writer) (max(5 x settle, 10))",
+    )
     daemon.add_argument("-j", "--jobs", type=int, metavar="N", help="parallel bakes (1)")
     daemon.add_argument(
         "--retry-delay", type=float, metavar="S", help="first retry after a write failure (5)"
@@ -78,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         retry_delay=args.retry_delay,
         max_attempts=args.max_attempts,
         grace=args.grace,
+        quarantine_after=args.quarantine_after,
         cache_dir=None if args.cache_dir is None else str(args.cache_dir),
     )
     o = config.options
@@ -91,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         retry_delay=o.retry_delay,
         max_attempts=o.max_attempts,
         grace=o.grace,
+        quarantine_after=o.quarantine_after,
         cache=o.cache and not args.no_cache,
         cache_dir=o.cache_dir,
     )
