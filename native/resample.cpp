@@ -3,6 +3,7 @@
 // its module docstring states the arithmetic and the plans).
 #include "common.hpp"
 #include "cube_sample.hpp"
+#include "footprint.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -262,6 +263,150 @@ void apply_plan(int kind, CArray<float> table, CArray<std::int32_t> plan_face,
   });
 }
 
+// ---- Equirect sources: exact footprints (footprint.hpp) ---------------------------------------
+
+// Dual-paraboloid grid points: s = 2 (gx - P) / N - 1 (t from gy), d = (2 s, +-(1 - r^2), 2 t) /
+// (1 + r^2), + on face 0 (front).
+struct ParaboloidGrid {
+  i64 size, padding;
+  footprint::Vec3 direction(int face, double gx, double gy) const {
+    const double s = 2.0 * (gx - padding) / size - 1.0;
+    const double t = 2.0 * (gy - padding) / size - 1.0;
+    const double r2 = s * s + t * t;
+    const double inv = 1.0 / (1.0 + r2);
+    return {2.0 * s * inv, (face == 0 ? 1.0 : -1.0) * (1.0 - r2) * inv, 2.0 * t * inv};
+  }
+};
+
+// GL cube grid points: the unit direction of major + sc s_axis + tc t_axis, sc = 2 gx / S - 1.
+struct CubeGrid {
+  const double* basis;  // [6, 3, 3]: per face major, s axis, t axis
+  i64 size;
+  footprint::Vec3 direction(int face, double gx, double gy) const {
+    const double sc = 2.0 * gx / size - 1.0, tc = 2.0 * gy / size - 1.0;
+    const double* major = basis + 9 * face;
+    const double x = major[0] + sc * major[3] + tc * major[6];
+    const double y = major[1] + sc * major[4] + tc * major[7];
+    const double z = major[2] + sc * major[5] + tc * major[8];
+    const double norm = std::sqrt(x * x + y * y + z * z);
+    return {x / norm, y / norm, z / norm};
+  }
+};
+
+double det3(const double* a) {
+  return a[0] * (a[4] * a[8] - a[5] * a[7]) - a[1] * (a[3] * a[8] - a[5] * a[6]) +
+         a[2] * (a[3] * a[7] - a[4] * a[6]);
+}
+
+// Per face, +1 where the texel loop (i, j), (i + 1, j), (i + 1, j + 1) runs counter-clockwise in
+// the chart: sign(det[d, d_gx, d_gy]) at the face centre, times det(rot), times the chart's -1
+// (at d = (0, 0, -1): d_phi = (1, 0, 0), d_z = (0, 1, 0), det[d, d_phi, d_z] = -1).
+template <class Grid>
+std::vector<int> orientation(const Grid& grid, int faces, i64 m, const double* rot) {
+  std::vector<int> out(static_cast<size_t>(faces));
+  const double c = 0.5 * static_cast<double>(m), h = 1e-3;
+  for (int f = 0; f < faces; ++f) {
+    const footprint::Vec3 d = grid.direction(f, c, c);
+    const footprint::Vec3 a = grid.direction(f, c + h, c), b = grid.direction(f, c, c + h);
+    const double rows[9] = {d.x, d.y, d.z, a.x - d.x, a.y - d.y, a.z - d.z,
+                            b.x - d.x, b.y - d.y, b.z - d.z};
+    const double sign = det3(rows) * det3(rot) * -1.0;
+    out[static_cast<size_t>(f)] = sign > 0.0 ? 1 : -1;
+  }
+  return out;
+}
+
+// A resampling plan of an equirect source: every face's footprint geometry, or none (built on
+// the fly, block by block, which needs a block's memory only).
+struct FootprintPlan {
+  std::vector<footprint::Geometry> faces;
+  size_t nbytes() const {
+    size_t total = 0;
+    for (const auto& g : faces) total += g.nbytes();
+    return total;
+  }
+};
+
+// Fills out [F, M, M, 3] (and area, when not empty) from the plan's geometry, or, when `record`
+// is false and the plan is empty, from geometry built block by block and dropped; when `record`
+// is true the plan is built whole first and kept.
+template <class Grid>
+void integrate_grid(const Grid& grid, const double* rot, int faces, i64 m, double flatness,
+                    const footprint::Equirect& src, FootprintPlan& plan, bool record, float* out,
+                    double* area) {
+  const std::vector<int> orient = orientation(grid, faces, m, rot);
+  if (plan.faces.empty() && record) {
+    plan.faces.resize(static_cast<size_t>(faces));
+    // Per face one geometry; rows of blocks built in parallel, then joined.
+    const i64 blocks = (m + footprint::kBlockRows - 1) / footprint::kBlockRows;
+    std::vector<footprint::Geometry> parts(static_cast<size_t>(faces * blocks));
+    parallel_for(faces * blocks, [&](i64 k) {
+      const int f = static_cast<int>(k / blocks);
+      const i64 row0 = (k % blocks) * footprint::kBlockRows;
+      const i64 row1 = std::min(m, row0 + footprint::kBlockRows);
+      parts[k] = footprint::build_geometry(grid, rot, f, m, row0, row1, orient[f], flatness);
+    });
+    for (int f = 0; f < faces; ++f) {
+      footprint::Geometry& whole = plan.faces[f];
+      whole = std::move(parts[f * blocks]);
+      for (i64 b = 1; b < blocks; ++b) {
+        footprint::Geometry& part = parts[f * blocks + b];
+        // Grid row part.row0 is both the last of `whole` and the first of `part`: keep part's
+        // (it holds the vertical edges below it).
+        whole.corners.resize(whole.corners.size() - static_cast<size_t>(m + 1));
+        whole.band_points.pop_back();
+        whole.band_offsets.pop_back();
+        whole.corners.insert(whole.corners.end(), part.corners.begin(), part.corners.end());
+        for (auto& p : part.band_points) whole.band_points.push_back(std::move(p));
+        for (auto& o : part.band_offsets) whole.band_offsets.push_back(std::move(o));
+        whole.row1 = part.row1;
+      }
+    }
+  }
+  if (!plan.faces.empty()) {
+    parallel_chunks(faces * m, [&](i64 begin, i64 end) {
+      for (i64 row = begin; row < end;) {  // runs of rows of one face
+        const i64 f = row / m, stop = std::min(end, (f + 1) * m);
+        footprint::integrate_rows(plan.faces[f], src, row - f * m, stop - f * m, out, area);
+        row = stop;
+      }
+    });
+    return;
+  }
+  const i64 blocks = (m + footprint::kBlockRows - 1) / footprint::kBlockRows;
+  parallel_for(faces * blocks, [&](i64 k) {
+    const int f = static_cast<int>(k / blocks);
+    const i64 row0 = (k % blocks) * footprint::kBlockRows;
+    const i64 row1 = std::min(m, row0 + footprint::kBlockRows);
+    const footprint::Geometry g =
+        footprint::build_geometry(grid, rot, f, m, row0, row1, orient[f], flatness);
+    footprint::integrate_rows(g, src, row0, row1, out, area);
+  });
+}
+
+footprint::Equirect equirect_of(const CArray<float>& pixels) {
+  return {pixels.data(), static_cast<i64>(pixels.shape(0)), static_cast<i64>(pixels.shape(1))};
+}
+
+// Dual-paraboloid faces out [2, M, M, 3] of an equirect source pixels [H, W, 3] by exact
+// footprints (see satbake.resample), recording the plan when `record` and it is empty.
+void paraboloid_footprints(CArray<float> pixels, CArray<double> rot, i64 size, i64 padding,
+                           FootprintPlan& plan, bool record, Array<float> out, Array<double> area,
+                           double flatness) {
+  const ParaboloidGrid grid{size, padding};
+  integrate_grid(grid, rot.data(), 2, size + 2 * padding, flatness, equirect_of(pixels), plan,
+                 record, out.data(), area.size() ? area.data() : nullptr);
+}
+
+// GL cube faces out [6, S, S, 3] of an equirect source by exact footprints.
+void cube_footprints(CArray<float> pixels, CArray<double> rot, CArray<double> basis, i64 size,
+                     FootprintPlan& plan, bool record, Array<float> out, Array<double> area,
+                     double flatness) {
+  const CubeGrid grid{basis.data(), size};
+  integrate_grid(grid, rot.data(), 6, size, flatness, equirect_of(pixels), plan, record,
+                 out.data(), area.size() ? area.data() : nullptr);
+}
+
 }  // namespace
 }  // namespace satbake
 
@@ -282,6 +427,23 @@ NB_MODULE(resample, m) {
         nb::arg("plan_weight").noconvert(), release,
         "out [6, S, S, 3] float32: GL cube texels of the source table, recording the plan "
         "unless its arrays are empty.");
+  m.attr("FOOTPRINT_FLATNESS") = footprint::kFlatness;
+  nb::class_<FootprintPlan>(m, "FootprintPlan",
+                            "Every texel's boundary in the equirect chart: a resampling plan.")
+      .def(nb::init<>())
+      .def_prop_ro("nbytes", &FootprintPlan::nbytes)
+      .def_prop_ro("empty", [](const FootprintPlan& p) { return p.faces.empty(); });
+  m.def("paraboloid_footprints", &paraboloid_footprints, nb::arg("pixels"), nb::arg("rot"),
+        nb::arg("size"), nb::arg("padding"), nb::arg("plan"), nb::arg("record"),
+        nb::arg("out").noconvert(), nb::arg("area").noconvert(),
+        nb::arg("flatness") = footprint::kFlatness, release,
+        "out [2, M, M, 3] float32: dual-paraboloid texels, each the exact mean of the equirect "
+        "pixels [H, W, 3] over its footprint; area [2, M, M] float64 (or empty): each texel "
+        "polygon's solid angle.  Uses the plan's geometry, or records it when `record`.");
+  m.def("cube_footprints", &cube_footprints, nb::arg("pixels"), nb::arg("rot"), nb::arg("basis"),
+        nb::arg("size"), nb::arg("plan"), nb::arg("record"), nb::arg("out").noconvert(),
+        nb::arg("area").noconvert(), nb::arg("flatness") = footprint::kFlatness, release,
+        "out [6, S, S, 3] float32: GL cube texels by exact footprints (as paraboloid_footprints).");
   m.def("apply_plan", &apply_plan, nb::arg("kind"), nb::arg("table"), nb::arg("plan_face"),
         nb::arg("plan_uv"), nb::arg("plan_weight"), nb::arg("k2"), nb::arg("out").noconvert(),
         release, "out [T, 3] float32: the plan's k2 recorded sub-samples per texel, replayed.");

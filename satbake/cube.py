@@ -96,8 +96,9 @@ def from_dual_paraboloid(faces: np.ndarray, padding: int, size: int, sub: int = 
 
 
 def from_source(source: Any, size: int, max_sub: int = 4) -> np.ndarray:
-    """Cube faces ``[6, S, S, 3]`` float32: each texel the solid-angle-weighted mean of
-    ``k x k`` stratified ``source.lookup`` sub-samples (the cube's level 0).
+    """Cube faces ``[6, S, S, 3]`` float32: each texel the solid-angle-weighted mean of the
+    source over its footprint (the cube's level 0): exact for an equirect probe
+    (:mod:`satbake.resample`), otherwise ``k x k`` stratified ``source.lookup`` sub-samples.
 
     ``k`` = :func:`satbake.paraboloid.supersample_for` of the face-centre texel (2 / S radians),
     capped at ``max_sub`` for speed.
@@ -105,7 +106,7 @@ def from_source(source: Any, size: int, max_sub: int = 4) -> np.ndarray:
     from satbake.paraboloid import supersample_for
 
     k = supersample_for(2.0 / size, source.texel_angle, max_sub)
-    from satbake import resample  # compiled path for equirect sources (same arithmetic)
+    from satbake import resample  # compiled: equirect (exact footprints) and cube sources
 
     if resample.supports(source):
         return resample.cube(source, size, k)

@@ -185,6 +185,28 @@ def irradiance(source: SourceTexels, normals: np.ndarray) -> np.ndarray:
     return np.asarray(sums[:, :3].reshape(normals.shape))
 
 
+class PixelReader:
+    """An equirect probe read as exact footprints define it (:mod:`satbake.resample`): every
+    direction gets the pixel that contains it, nothing interpolated; the probe's rotation and
+    mirror as :meth:`satbake.probe.Probe.lookup` applies them.  Pass it to
+    :func:`footprint_average` for the reference of an exactly resampled texel."""
+
+    def __init__(self, probe: Any) -> None:
+        self.pixels = np.asarray(probe.pixels, dtype=np.float64)
+        self.to_source = probe.world_to_source
+
+    def lookup(self, dirs: np.ndarray) -> np.ndarray:
+        d = np.asarray(dirs, dtype=np.float64)
+        if self.to_source is not None:
+            d = d @ np.asarray(self.to_source).T
+        height, width = self.pixels.shape[:2]
+        u = np.arctan2(d[..., 0], -d[..., 2]) / (2.0 * np.pi) + 0.5
+        column = np.floor(u * width).astype(np.int64) % width
+        theta = np.arccos(np.clip(d[..., 1], -1.0, 1.0))
+        row = np.clip(np.floor(theta * height / np.pi).astype(np.int64), 0, height - 1)
+        return np.asarray(self.pixels[row, column])
+
+
 def footprint_average(
     lookup: Any, face: int, s: np.ndarray, t: np.ndarray, texel: float, samples: int = 12
 ) -> np.ndarray:

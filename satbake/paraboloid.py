@@ -147,7 +147,8 @@ class Faces:
     data: np.ndarray
     size: int
     padding: int
-    supersample: int = 1
+    supersample: int = 1  # sub-samples per texel axis; 0 for exact footprints
+    resampling: str = "supersampled"  # or "exact-footprints" (equirect sources: satbake.resample)
 
     @property
     def front(self) -> np.ndarray:
@@ -215,17 +216,21 @@ def to_dual_paraboloid(
     """Resample a probe into two padded faces, antialiased and energy conserving.
 
     Every texel (padding included) is the solid-angle-weighted average of the source over its
-    footprint, estimated by ``supersample^2`` stratified sub-samples weighted by J.  ``padding``
-    defaults to the pad order-3 kernels of width N / 8 need.
+    footprint: exactly, for an equirect probe (its pixels as constant rectangles,
+    :mod:`satbake.resample`); otherwise estimated by ``supersample^2`` stratified sub-samples
+    weighted by J.  ``padding`` defaults to the pad order-3 kernels of width N / 8 need.
     """
     if size < 4:
         raise ValueError(f"face size must be >= 4 texels, not {size}")
     pad = padding_for(3, max(1, size // 8)) if padding is None else int(padding)
     k = choose_supersample(probe, size) if supersample is None else int(supersample)
-    from satbake import resample  # compiled path for equirect sources (same arithmetic)
+    from satbake import resample  # compiled: equirect (exact footprints) and cube sources
 
     if resample.supports(probe):
-        return Faces(resample.dual_paraboloid(probe, size, pad, k), size, pad, k)
+        faces = resample.dual_paraboloid(probe, size, pad, k)
+        if resample.exact(probe):
+            return Faces(faces, size, pad, 0, "exact-footprints")
+        return Faces(faces, size, pad, k)
     c = coordinates(size, pad)
     m = c.size
     sub = ((np.arange(k) + 0.5) / k - 0.5) * (2.0 / size)

@@ -405,6 +405,7 @@ def _manifest(
         "texels": faces.texels,
         "max_width": max_width,
         "supersample": faces.supersample,
+        "resampling": faces.resampling,
         "backend": backend_info,
         "settings": settings.to_dict(),
         "files": files,

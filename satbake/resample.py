@@ -1,43 +1,64 @@
-"""Compiled footprint resampling of equirect and cube probes into paraboloid / cube texels.
+"""Compiled resampling of equirect and cube probes into paraboloid / cube texels.
 
-The numpy path (:func:`satbake.paraboloid.to_dual_paraboloid`, :func:`satbake.cube.from_source`
-over :meth:`satbake.probe.Probe.lookup`) builds direction arrays for every sub-sample and reads
-them back; for an equirect or cube-layout source these kernels do the same arithmetic per
-sub-sample in one fused loop (float64 throughout, the same formulas, so results agree to rounding;
-tests compare the two paths):
+**Equirect sources: exact footprints** (``native/footprint.hpp``).  Every output texel is the
+area-weighted mean of the source's pixels over the part of the sphere the texel covers, the
+pixels read as constant over their own rectangle (nothing is interpolated between them), so:
 
-* dual-paraboloid texel (i, j) of face f: ``k x k`` stratified sub-samples at
-  ``(s, t) = c_(i,j) + ((a + 1/2) / k - 1/2) 2 / N``, weights ``J = 4 / (1 + s^2 + t^2)^2``
-  (steradians per unit area), direction ``(2 s, +-(1 - r^2), 2 t) / (1 + r^2)``;
+* the energy of any source pixel reaches the texels that cover it, wherever it is: at a pole, in
+  a 4096-pixel row narrower than one output texel, on a texel edge (a bright pixel keeps its
+  energy to 1e-5 at the poles, where point sampling kept 0-180 %);
+* a constant source gives exactly that constant;
+* the sum over a face grid of value x solid angle is the source's energy over the grid's
+  footprint, to the polygon error below.
+
+How: ``(u, z) = (atan2(x, -z) / 2 pi + 1/2, y)`` in the source frame is an equal-area chart in
+which every source pixel is a rectangle.  Each texel's boundary (its four grid edges, split
+until straight in the chart to 1e-3 of their length) is a polygon there, and the integral of the
+pixels over it is, by Green's theorem, the loop integral of the rows' prefix sums, evaluated
+exactly pixel by pixel along each edge; a texel round a pole adds that pole's cap.  Neighbouring
+texels share their edges, so area moves between them and is never lost; a texel's value is
+energy over the area of the same polygon (so a constant stays exact), and that area is within
+1.3e-3 of the texel's true solid angle (2.7e-3 by the flatness bound).  Cost about that of 3 x 3
+supersampling: 1024 x 512 to 512-texel faces 0.33 s on 2 threads (0.23 s supersampled), 4096 x
+2048 to 2048: 3.1 s (3.3 s).
+
+Texels cut by the horizon r = 1 hold the mean of their whole footprint, both hemispheres, as the
+summed-area tables need (a box over the rim integrates both parts).  A lookup restricted to the
+disc therefore counts a light within one texel (2 sqrt 2 / N rad) of the horizon on both faces'
+rim texels by their disc fractions: that light's energy is off by up to the share of it in that
+band (measured: 1 % for a single 1024 x 512 pixel on the horizon at N = 512), everything else is
+exact.
+
+**Cube sources** (and ``supersample``, ignored for equirect): each texel is the weighted mean of
+``k x k`` stratified sub-samples read bilinearly as :meth:`satbake.probe.Probe.lookup` does
+(cube sources by the major axis, GL face, on faces padded by one texel from their neighbours):
+
+* dual-paraboloid texel (i, j) of face f: sub-samples at
+  ``(s, t) = c_(i,j) + ((a + 1/2) / k - 1/2) 2 / N``, weights ``J = 4 / (1 + s^2 + t^2)^2``,
+  direction ``(2 s, +-(1 - r^2), 2 t) / (1 + r^2)``;
 * cube texel (i, j) of GL face f: sub-samples at pixel ``(i + (a + 1/2) / k, j + (b + 1/2) / k)``,
-  weights ``(1 + u^2 + v^2)^(-3/2)``, direction through the face plane (OpenGL 4.6 table 8.19);
-* each direction is taken to the source frame by ``to_source`` (rotation / mirror, row-major
-  3 x 3), then read bilinearly as :meth:`satbake.probe.Probe.lookup` does: equirect pixel
-  coordinates ``x = W (atan2(x, -z) / 2 pi + 1/2)``, ``y = H acos(y) / pi`` (x wraps,
-  y clamps); cube sources by the major axis (GL face, ``satbake.projections.dir_to_cube``) on
-  faces padded by one texel from their neighbours (clamped at the padded edge).
+  weights ``(1 + u^2 + v^2)^(-3/2)``, direction through the face plane (OpenGL 4.6 table 8.19).
 
-Rows run in parallel; the kernels are compiled ahead of time (``native/resample.cpp``).
+Each direction is taken to the source frame by ``to_source`` (rotation / mirror, row-major 3 x 3).
 
 **Plans.**  Where a bake reads the source depends only on the geometry (projection, rotation /
-mirror, output size, padding, sub-samples), not on the pixels, nor on the source's size: the
-reader finds a sub-sample's source face and its position ``(u, v)`` as fractions of that face
-first, and only then its pixel coordinates (linear in the source size).  The first
-resampling of a geometry records, per sub-sample, the face, ``(u, v)`` and weight (28 bytes); a
-later probe of the same geometry in the same process (batch workers, the watch daemon), of any
-size, replays them with only the bilinear reads, in the same order and the same arithmetic, so the
-result is bit-identical and the trigonometry (most of the cost) is skipped.  Plans are kept up
-to :data:`PLAN_CACHE_BYTES` in all (``$SATBAKE_PLAN_CACHE_MIB``; 0 by default, so a one-probe
-process pays nothing for recording; batch workers use 256 MiB), least recently used dropped
-first; a plan over half of it is not kept.  Measured here (one thread): an equirect 1024 x 512
-to cube 512 takes 0.16 s, replayed 0.04 s; to 256-texel faces with 3 x 3 sub-samples 0.10 s,
-replayed 0.025 s.
+mirror, output size, padding, sub-samples), not on the pixels, nor on the source's size.  The
+first resampling of a geometry can record it: for equirect sources every texel's boundary in the
+chart (a :class:`FootprintPlan`), for cube sources each sub-sample's face, ``(u, v)`` and weight
+(28 bytes).  A later probe of the same geometry in the same process (batch workers, the watch
+daemon), of any size, replays it, bit-identical, skipping the trigonometry.  Plans are kept up to
+:data:`PLAN_CACHE_BYTES` in all (``$SATBAKE_PLAN_CACHE_MIB``; 0 by default, so a one-probe
+process pays nothing for recording, and equirect geometry is then built and dropped a few rows at
+a time; batch workers use 256 MiB), least recently used dropped first; a plan over half of it is
+not kept.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections import OrderedDict
+from collections.abc import Iterator
 from typing import Any, TypeGuard
 
 import numpy as np
@@ -82,8 +103,22 @@ def _source_table(source: Probe) -> tuple[int, np.ndarray, np.ndarray]:
     return CUBE, np.ascontiguousarray(_pad_cube(source.pixels), dtype=np.float32), axes
 
 
+def exact(source: Probe) -> bool:
+    """True when ``source`` is resampled by exact footprints (an equirect probe), not by
+    sub-samples."""
+    return source.projection == "equirect"
+
+
 def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) -> np.ndarray:
-    """Faces ``[2, M, M, 3]`` float32 (front, back), ``M = size + 2 padding``: see module doc."""
+    """Faces ``[2, M, M, 3]`` float32 (front, back), ``M = size + 2 padding``: see module doc.
+    ``supersample`` applies to cube sources only."""
+    if exact(source):
+        m = size + 2 * padding
+        out = np.empty((2, m, m, 3), dtype=np.float32)
+        key: tuple[Any, ...] = ("dp-footprints", _to_source(source).tobytes(), size, padding)
+        with _footprint_plan(key, 2 * (m + 1) ** 2) as (plan, record):
+            _dp_footprints(_pixels(source), _to_source(source), size, padding, plan, record, out)
+        return out
     kind, table, axes = _source_table(source)
     c = coordinates(size, padding)
     out = np.empty((2, c.size, c.size, 3), dtype=np.float32)
@@ -98,10 +133,16 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
 
 
 def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
-    """Cube faces ``[6, S, S, 3]`` float32 in GL cube-map addressing: see module doc."""
-    kind, table, axes = _source_table(source)
+    """Cube faces ``[6, S, S, 3]`` float32 in GL cube-map addressing: see module doc.
+    ``supersample`` applies to cube sources only."""
     out = np.empty((6, size, size, 3), dtype=np.float32)
     basis = np.ascontiguousarray(gl_basis(), dtype=np.float64)
+    if exact(source):
+        key: tuple[Any, ...] = ("cube-footprints", _to_source(source).tobytes(), size)
+        with _footprint_plan(key, 6 * (size + 1) ** 2) as (plan, record):
+            _cube_footprints(_pixels(source), _to_source(source), basis, size, plan, record, out)
+        return out
+    kind, table, axes = _source_table(source)
     rot = _to_source(source)
     k = int(supersample)
     key = ("cube", kind, table.shape[0], axes.tobytes(), rot.tobytes(), size, k)
@@ -112,19 +153,52 @@ def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
     return out
 
 
+_NO_AREA = np.zeros(0)  # (the kernels' optional per-texel polygon areas: not wanted)
+
+
+def _pixels(source: Probe) -> np.ndarray:
+    return np.ascontiguousarray(source.pixels, dtype=np.float32)
+
+
 # --------------------------------------------------------------------------------------------
 # Resampling plans: what a bake of another probe of the same geometry reuses.
 
 
 PLAN_CACHE_BYTES = plan_cache_bytes()  # all plans kept, least recently used dropped first
 PLAN_BYTES_PER_SAMPLE = 4 + 16 + 8  # face index, (u, v), weight
+FOOTPRINT_BYTES_PER_POINT = 40  # a grid point's chart position and its share of edge points
 
-_plans: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
+Plan = Any  # a FootprintPlan, or (face, uv, weight) arrays of sub-samples
+_plans: OrderedDict[tuple[Any, ...], Plan] = OrderedDict()
 _plans_lock = threading.Lock()
 
 
-def _plan_bytes(plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> int:
-    return sum(a.nbytes for a in plan)
+def _plan_bytes(plan: Plan) -> int:
+    if isinstance(plan, tuple):
+        return sum(a.nbytes for a in plan)
+    return int(plan.nbytes)
+
+
+@contextlib.contextmanager
+def _footprint_plan(key: tuple[Any, ...], grid_points: int) -> Iterator[tuple[Any, bool]]:
+    """(plan, record) for an exact-footprint kernel: the stored plan (record False), a new one
+    to record and keep (when it would fit in half of :data:`PLAN_CACHE_BYTES`), or an empty one
+    not to record (the kernel then builds geometry a few rows at a time and drops it)."""
+    with _plans_lock:
+        plan = _plans.get(key)
+        if plan is not None:
+            _plans.move_to_end(key)
+    if plan is not None:
+        yield plan, False
+        return
+    plan = native.load("resample").FootprintPlan()
+    record = grid_points * FOOTPRINT_BYTES_PER_POINT <= PLAN_CACHE_BYTES // 2
+    yield plan, record
+    if record and not plan.empty and plan.nbytes <= PLAN_CACHE_BYTES // 2:
+        with _plans_lock:
+            _plans[key] = plan
+            while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
+                _plans.popitem(last=False)
 
 
 def _apply_cached(
@@ -136,7 +210,8 @@ def _apply_cached(
         if plan is None:
             return False
         _plans.move_to_end(key)
-    _apply_kernel(kind, table, *plan, k * k, out.reshape(-1, 3))
+    plan_f, plan_uv, plan_w = plan
+    _apply_kernel(kind, table, plan_f, plan_uv, plan_w, k * k, out.reshape(-1, 3))
     return True
 
 
@@ -162,6 +237,34 @@ def clear_plans() -> None:
     """Forget every stored resampling plan (frees their memory)."""
     with _plans_lock:
         _plans.clear()
+
+
+def _dp_footprints(
+    pixels: np.ndarray,
+    rot: np.ndarray,
+    size: int,
+    padding: int,
+    plan: Any,
+    record: bool,
+    out: np.ndarray,
+) -> None:
+    """Fill the dual-paraboloid faces ``out`` by exact footprints (recording ``plan``)."""
+    native.load("resample").paraboloid_footprints(
+        pixels, rot, size, padding, plan, record, out, _NO_AREA
+    )
+
+
+def _cube_footprints(
+    pixels: np.ndarray,
+    rot: np.ndarray,
+    basis: np.ndarray,
+    size: int,
+    plan: Any,
+    record: bool,
+    out: np.ndarray,
+) -> None:
+    """Fill the cube faces ``out`` by exact footprints (recording ``plan``)."""
+    native.load("resample").cube_footprints(pixels, rot, basis, size, plan, record, out, _NO_AREA)
 
 
 def _dp_kernel(

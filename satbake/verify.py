@@ -6,8 +6,11 @@ For every output the manifest lists (role ``chain``: one check per level and lay
 settings), and compared with what the EXR files hold:
 
 * chain level of roughness r > 0: the lobe's prefiltered radiance at the texel's direction;
-* chain level r = 0 (the unfiltered face): the texel's footprint average of the source
-  (``Probe.lookup``, 12 x 12 sub-samples weighted by solid angle);
+* chain level r = 0 (the unfiltered face): the texel's footprint average of the source, as the
+  bake defines it (manifest ``resampling``): for exact footprints (equirect sources) the pixels
+  as constant rectangles, 32 x 32 sub-samples each reading the pixel it falls in
+  (``groundtruth.PixelReader``); otherwise ``Probe.lookup``, 12 x 12 sub-samples; both weighted
+  by solid angle;
 * irradiance: ``E(N) / pi`` at the texel's normal.
 
 Texels sampled: dual-paraboloid texels whose centre lies in the disc r <= 1 + 1 / N (those a
@@ -38,7 +41,8 @@ from satbake.manifest import read_manifest
 
 __all__ = ["Check", "format_report", "verify"]
 
-FOOTPRINT_SAMPLES = 12
+FOOTPRINT_SAMPLES = 12  # per texel axis, bilinear reads (supersampled bakes)
+EXACT_FOOTPRINT_SAMPLES = 32  # per texel axis, pixel reads (exact-footprint bakes)
 
 
 @dataclass(frozen=True)
@@ -133,10 +137,9 @@ def _cube_energy(faces: dict[str, np.ndarray], size: int) -> np.ndarray:
 
 
 def _cube_footprint(
-    probe: Any, face: np.ndarray, row: np.ndarray, col: np.ndarray, size: int
+    probe: Any, face: np.ndarray, row: np.ndarray, col: np.ndarray, size: int, k: int
 ) -> np.ndarray:
-    """Solid-angle-weighted mean of ``probe.lookup`` over cube texels (12 x 12 sub-samples)."""
-    k = FOOTPRINT_SAMPLES
+    """Solid-angle-weighted mean of ``probe.lookup`` over cube texels (k x k sub-samples)."""
     off = (np.arange(k) + 0.5) / k
     oy, ox = np.meshgrid(off, off, indexing="ij")
     x = col[:, None] + ox.ravel()[None, :]
@@ -155,6 +158,7 @@ def _reference(
     dirs: np.ndarray,
     dp: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     cube: tuple[np.ndarray, ...] | None,
+    resampling: str,
 ) -> np.ndarray:
     if entry["role"] == "irradiance":
         return gt.irradiance(source, dirs) / math.pi
@@ -162,15 +166,18 @@ def _reference(
     if not lobe.is_delta:
         return gt.prefiltered(source, dirs, lobe)
     size = int(entry["size"])
+    reader, k = probe, FOOTPRINT_SAMPLES
+    if resampling == "exact-footprints":
+        reader, k = gt.PixelReader(probe), EXACT_FOOTPRINT_SAMPLES
     if dp is not None:
         s, t, face = dp
         out = np.empty(dirs.shape)
         for f in (pb.FRONT, pb.BACK):
             sel = face == f
-            out[sel] = gt.footprint_average(probe, f, s[sel], t[sel], 2.0 / size, FOOTPRINT_SAMPLES)
+            out[sel] = gt.footprint_average(reader, f, s[sel], t[sel], 2.0 / size, k)
         return out
     assert cube is not None
-    return _cube_footprint(probe, cube[0], cube[1], cube[2], size)
+    return _cube_footprint(reader, cube[0], cube[1], cube[2], size, k)
 
 
 @ignore_underflow
@@ -217,6 +224,7 @@ def verify(
     source = gt.source_texels(probe)
     source_energy = source.solid_angle @ source.radiance
     rng = np.random.default_rng(seed)
+    resampling = str(manifest.get("resampling", "supersampled"))  # (older manifests: supersampled)
     checks: list[Check] = []
     for entries in _groups(manifest):
         entry = entries[0]
@@ -246,7 +254,7 @@ def verify(
             )
             energy = _cube_energy(faces, size)
             cube = (face, row, col)
-        ref = _reference(entry, source, probe, dirs, dp, cube)
+        ref = _reference(entry, source, probe, dirs, dp, cube, resampling)
         err = _relative(est, ref)
         checks.append(
             Check(

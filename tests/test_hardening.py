@@ -1139,6 +1139,81 @@ def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble
     assert str(state) in line and "damaged state database" in line, line
 
 
+# --- item 1: energy at the poles (satbake.resample: exact footprints) ----------------------------
+
+
+def _e1_probe(path: Path, sun_rows: slice | None, background: float, sun: float) -> Path:
+    """The issue's probes: 256 x 128, a 3 x 3 sun in the given rows (or one texel in row 0)."""
+    from tests.probes import write_image
+
+    pixels = np.full((128, 256, 3), background, np.float32)
+    if sun_rows is None:
+        pixels[0, 17] = sun
+    else:
+        pixels[sun_rows, 100:103] = sun
+    return write_image(path, pixels)
+
+
+def _e1_source_energy(path: Path) -> np.ndarray:
+    from satbake.probe import load_probe
+
+    return np.asarray(load_probe(path).mean_radiance()) * 4.0 * math.pi
+
+
+@pytest.mark.parametrize(
+    ("name", "rows", "background", "sun"),
+    [
+        ("noon-sun-rows-0-2", slice(0, 3), 0.01, 5e4),
+        ("sun-rows-40-42", slice(40, 43), 0.01, 5e4),
+        ("one-texel-in-row-0", None, 1.0, 1e5),
+        ("south-pole-rows-125-127", slice(125, 128), 0.01, 5e4),
+    ],
+)
+def test_e1_a_sun_at_the_pole_keeps_its_energy_at_default_settings(
+    tmp_path, name, rows, background, sun
+):
+    """#14.1: the installed CLI at default settings, then ``satbake verify``: the faces hold the
+    source's energy (0.5 %: exact footprints keep it to the polygon bound, 2.7e-3, and this sun is
+    far from the horizon), every chain level and the irradiance keep it (verify's energy ratio,
+    0.5 %: normalised lobes conserve energy), and level 0 is the exact footprint mean (verify's
+    32 x 32 pixel-read reference, 1e-4).  Was: faces 48-54 %, verify energy 0.499."""
+    probe = _e1_probe(tmp_path / f"{name}.exr", rows, background, sun)
+    out = tmp_path / "out"
+    exe = Path(sys.executable).with_name("satbake")
+    run = subprocess.run(
+        [str(exe), "bake", str(probe), "-o", str(out), "--no-config", "--backend", "cpu",
+         "--outputs", "chain,irradiance,faces"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    folder = out / name
+    from satbake import paraboloid as pb
+    from satbake.writers import read_exr_parts
+
+    manifest = read_manifest(folder)
+    assert manifest["resampling"] == "exact-footprints"
+    faces = [e for e in manifest["files"] if e["role"] == "face"]
+    assert sorted(e["face"] for e in faces) == ["back", "front"]
+    parts = read_exr_parts(folder / faces[0]["path"])
+    disc = pb.disc_solid_angles(manifest["face_size"], manifest["padding"])
+    energy = sum(
+        np.einsum("ji,jic->c", disc, np.asarray(parts[e["part"]][0], np.float64)) for e in faces
+    )
+    source = _e1_source_energy(probe)
+    assert np.all(np.abs(energy / source - 1.0) <= 0.005), energy / source
+
+    report = subprocess.run(
+        [str(exe), "verify", str(folder), "--json"], capture_output=True, text=True, timeout=120
+    )
+    assert report.returncode == 0, report.stderr
+    checks = json.loads(report.stdout)["checks"]
+    assert checks
+    for check in checks:
+        assert abs(check["energy_ratio"] - 1.0) <= 0.005, check
+        if check["level"] == 0:
+            assert check["mean"] <= 1e-4, check
+
+
 # --- item 10: doubtful cases, decided (docs/decisions.md) -----------------------------------------
 
 

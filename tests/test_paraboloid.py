@@ -136,20 +136,17 @@ def _cube_probe(rotate: float, flip_x: bool):
     return in_memory_probe(faces, "cross-h", rotate=rotate, flip_x=flip_x)
 
 
-@pytest.mark.parametrize("source", ["equirect", "cross-h"])
 @pytest.mark.parametrize(("rotate", "flip_x"), [(0.0, False), (37.0, True)])
-def test_compiled_resampling_equals_the_numpy_path(monkeypatch, source, rotate, flip_x):
-    """satbake.resample does the numpy path's float64 arithmetic per sub-sample, fused; both
-    round to float32 at the end, so they may differ by one float32 ulp per texel (2^-23 relative,
-    bounded here by 2^-22 for the float64 summation-order difference before rounding)."""
+def test_compiled_resampling_equals_the_numpy_path(monkeypatch, rotate, flip_x):
+    """For cube sources satbake.resample does the numpy path's float64 arithmetic per
+    sub-sample, fused; both round to float32 at the end, so they may differ by one float32 ulp
+    per texel (2^-23 relative, bounded here by 2^-22 for the float64 summation-order difference
+    before rounding).  (Equirect sources are resampled by exact footprints, which the numpy path
+    does not do: tests/test_footprint.py checks them against a float64 quadrature.)"""
     from satbake import cube, resample
-    from satbake.probe import load_probe
 
-    if source == "equirect":
-        probe = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr", rotate=rotate, flip_x=flip_x)
-    else:
-        probe = _cube_probe(rotate, flip_x)
-    assert resample.supports(probe)
+    probe = _cube_probe(rotate, flip_x)
+    assert resample.supports(probe) and not resample.exact(probe)
     fast_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
     fast_cube = cube.from_source(probe, 32)
     monkeypatch.setattr(resample, "supports", lambda source: False)
@@ -258,7 +255,7 @@ def test_resampling_plans_stay_within_their_budget(monkeypatch):
         cube.from_source(load_probe(path, rotate=rotate), 32)
     kept = sum(resample._plan_bytes(p) for p in resample._plans.values())
     assert len(resample._plans) == 2 and kept <= resample.PLAN_CACHE_BYTES
-    assert [key[4] for key in resample._plans] == [
+    assert [key[1] for key in resample._plans] == [  # ("cube-footprints", rotation, size)
         load_probe(path, rotate=r).world_to_source.tobytes() for r in (20.0, 30.0)
     ]
     monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 2 * one - 1)  # over half of it
@@ -267,7 +264,10 @@ def test_resampling_plans_stay_within_their_budget(monkeypatch):
     assert not resample._plans
 
 
-def test_an_interrupted_resampling_keeps_no_plan(monkeypatch):
+@pytest.mark.parametrize(
+    ("source", "kernel"), [("equirect", "_cube_footprints"), ("cross-h", "_cube_kernel")]
+)
+def test_an_interrupted_resampling_keeps_no_plan(monkeypatch, source, kernel):
     """A plan is stored only once its kernel has recorded all of it."""
     from satbake import cube, resample
     from satbake.probe import load_probe
@@ -278,7 +278,12 @@ def test_an_interrupted_resampling_keeps_no_plan(monkeypatch):
     def interrupted(*args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(resample, "_cube_kernel", interrupted)
+    monkeypatch.setattr(resample, kernel, interrupted)
+    probe = (
+        load_probe(SHARED_PROBES / "pmndrs_warehouse.exr")
+        if source == "equirect"
+        else _cube_probe(0.0, False)
+    )
     with pytest.raises(KeyboardInterrupt):
-        cube.from_source(load_probe(SHARED_PROBES / "pmndrs_warehouse.exr"), 16)
+        cube.from_source(probe, 16)
     assert not resample._plans
