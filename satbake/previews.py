@@ -58,6 +58,7 @@ def write_image(
         spec.channelnames = tuple(channels)
     if path.suffix.lower() == ".exr":
         spec.attribute("compression", "zip")
+    spec.attribute("DateTime", "")  # no write time: the same pixels give the same bytes
     with atomic_output(path) as tmp:
         out = oiio.ImageOutput.create(str(path))  # the plugin is chosen by the real name
         if out is None:

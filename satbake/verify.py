@@ -8,9 +8,10 @@ settings), and compared with what the EXR files hold:
 * chain level of roughness r > 0: the lobe's prefiltered radiance at the texel's direction;
 * chain level r = 0 (the unfiltered face): the texel's footprint average of the source, as the
   bake defines it (manifest ``resampling``): for exact footprints (equirect sources) the pixels
-  as constant rectangles, 32 x 32 sub-samples each reading the pixel it falls in
-  (``groundtruth.PixelReader``); otherwise ``Probe.lookup``, 12 x 12 sub-samples; both weighted
-  by solid angle;
+  as constant rectangles, 64 x 64 sub-samples each reading the pixel it falls in
+  (``groundtruth.PixelReader``; texels off by over 0.2 % are checked again at 256 x 256, where
+  the quadrature's own error is about 0.2 %); otherwise ``Probe.lookup``, 12 x 12 sub-samples;
+  both weighted by solid angle;
 * irradiance: ``E(N) / pi`` at the texel's normal.
 
 Texels sampled: dual-paraboloid texels whose centre lies in the disc r <= 1 + 1 / N (those a
@@ -42,7 +43,8 @@ from satbake.manifest import read_manifest
 __all__ = ["Check", "format_report", "verify"]
 
 FOOTPRINT_SAMPLES = 12  # per texel axis, bilinear reads (supersampled bakes)
-EXACT_FOOTPRINT_SAMPLES = 32  # per texel axis, pixel reads (exact-footprint bakes)
+EXACT_FOOTPRINT_SAMPLES = 64  # per texel axis, pixel reads (exact-footprint bakes)
+REFINE_ABOVE, REFINED_SAMPLES = 2e-3, 256  # texels checked again, finer (_refined)
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,39 @@ def _reference(
     return _cube_footprint(reader, cube[0], cube[1], cube[2], size, k)
 
 
+def _refined(
+    err: np.ndarray,
+    est: np.ndarray,
+    entry: dict[str, Any],
+    probe: Any,
+    dp: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    cube: tuple[np.ndarray, ...] | None,
+) -> np.ndarray:
+    """Level 0 of an exact-footprint bake: texels off by over REFINE_ABOVE against the 64 x 64
+    reference are checked again at REFINED_SAMPLES per axis (a pixel-read quadrature's error
+    shrinks as 1 / samples where a sharp pixel edge crosses the texel; on the warehouse probe's
+    1e4-contrast edges 64 x 64 leaves up to 17 %, 256 x 256 about 0.2 %, 512 x 512 0.1 %), so
+    the report gives the bake's error, not the reference's."""
+    worse = np.nonzero(err > REFINE_ABOVE)[0]
+    if not worse.size:
+        return err
+    size = int(entry["size"])
+    reader = gt.PixelReader(probe)
+    ref = np.empty((worse.size, 3))
+    if dp is not None:
+        s, t, face = (a[worse] for a in dp)
+        for f in (pb.FRONT, pb.BACK):
+            sel = face == f
+            ref[sel] = gt.footprint_average(reader, f, s[sel], t[sel], 2.0 / size, REFINED_SAMPLES)
+    else:
+        assert cube is not None
+        face, row, col = (a[worse] for a in cube)
+        ref = _cube_footprint(reader, face, row, col, size, REFINED_SAMPLES)
+    out = err.copy()
+    out[worse] = _relative(est[worse], ref)
+    return out
+
+
 @ignore_underflow
 def verify(
     out_dir: str | Path,
@@ -256,6 +291,8 @@ def verify(
             cube = (face, row, col)
         ref = _reference(entry, source, probe, dirs, dp, cube, resampling)
         err = _relative(est, ref)
+        if resampling == "exact-footprints" and entry["role"] == "chain" and not entry["roughness"]:
+            err = _refined(err, est, entry, probe, dp, cube)
         checks.append(
             Check(
                 role=entry["role"],

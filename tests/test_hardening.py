@@ -1176,7 +1176,7 @@ def test_e1_a_sun_at_the_pole_keeps_its_energy_at_default_settings(
     source's energy (0.5 %: exact footprints keep it to the polygon bound, 2.7e-3, and this sun is
     far from the horizon), every chain level and the irradiance keep it (verify's energy ratio,
     0.5 %: normalised lobes conserve energy), and level 0 is the exact footprint mean (verify's
-    32 x 32 pixel-read reference, 1e-4).  Was: faces 48-54 %, verify energy 0.499."""
+    64 x 64 pixel-read reference, 1e-4).  Was: faces 48-54 %, verify energy 0.499."""
     probe = _e1_probe(tmp_path / f"{name}.exr", rows, background, sun)
     out = tmp_path / "out"
     exe = Path(sys.executable).with_name("satbake")
