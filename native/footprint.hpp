@@ -399,6 +399,10 @@ inline double integrate_loop(const Equirect& src, const ChartPoint* pts, i64 n, 
     for (int c = 0; c < 3; ++c) energy[c] += cap[c];
     area += kTwoPi * (winding > 0 ? 1.0 - z0 : 1.0 + z0);
   }
+  if (area < 0.0) {  // a texel holding both poles (a face of 1 or 2 texels): the loop gave the
+    for (int c = 0; c < 3; ++c) energy[c] += src.cap_north[3 * src.height + c];  // rest, less 4 pi
+    area += 2.0 * kTwoPi;
+  }
   for (int c = 0; c < 3; ++c) value[c] = energy[c] / area;
   return area;
 }

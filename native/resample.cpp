@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <stdexcept>
 
 namespace satbake {
 namespace {
@@ -320,6 +321,7 @@ std::vector<int> orientation(const Grid& grid, int faces, i64 m, const double* r
 // the fly, block by block, which needs a block's memory only).
 struct FootprintPlan {
   std::vector<footprint::Geometry> faces;
+  i64 m = 0;  // the grid the geometry is of (texels a side)
   size_t nbytes() const {
     size_t total = 0;
     for (const auto& g : faces) total += g.nbytes();
@@ -335,7 +337,11 @@ void integrate_grid(const Grid& grid, const double* rot, int faces, i64 m, doubl
                     const footprint::Equirect& src, FootprintPlan& plan, bool record, float* out,
                     double* area) {
   const std::vector<int> orient = orientation(grid, faces, m, rot);
+  if (!plan.faces.empty() && (plan.m != m || static_cast<int>(plan.faces.size()) != faces)) {
+    throw std::invalid_argument("a footprint plan of another grid");
+  }
   if (plan.faces.empty() && record) {
+    plan.m = m;
     plan.faces.resize(static_cast<size_t>(faces));
     // Per face one geometry; rows of blocks built in parallel, then joined.
     const i64 blocks = (m + footprint::kBlockRows - 1) / footprint::kBlockRows;
@@ -385,7 +391,21 @@ void integrate_grid(const Grid& grid, const double* rot, int faces, i64 m, doubl
 }
 
 footprint::Equirect equirect_of(const CArray<float>& pixels) {
+  if (pixels.ndim() != 3 || pixels.shape(2) != 3 || pixels.shape(0) < 1 || pixels.shape(1) < 1) {
+    throw std::invalid_argument("pixels must be [H, W, 3] float32");
+  }
   return {pixels.data(), static_cast<i64>(pixels.shape(0)), static_cast<i64>(pixels.shape(1))};
+}
+
+// out must be [F, M, M, 3] and area empty or [F, M, M].
+void check_outputs(const Array<float>& out, const Array<double>& area, i64 faces, i64 m) {
+  const bool shaped = out.ndim() == 4 && static_cast<i64>(out.shape(0)) == faces &&
+                      static_cast<i64>(out.shape(1)) == m && static_cast<i64>(out.shape(2)) == m &&
+                      out.shape(3) == 3;
+  if (!shaped) throw std::invalid_argument("out must be [F, M, M, 3] float32 for this grid");
+  if (area.size() != 0 && static_cast<i64>(area.size()) != faces * m * m) {
+    throw std::invalid_argument("area must be empty or [F, M, M] float64 for this grid");
+  }
 }
 
 // Dual-paraboloid faces out [2, M, M, 3] of an equirect source pixels [H, W, 3] by exact
@@ -393,7 +413,10 @@ footprint::Equirect equirect_of(const CArray<float>& pixels) {
 void paraboloid_footprints(CArray<float> pixels, CArray<double> rot, i64 size, i64 padding,
                            FootprintPlan& plan, bool record, Array<float> out, Array<double> area,
                            double flatness) {
+  if (size < 1 || padding < 0) throw std::invalid_argument("size >= 1 and padding >= 0");
+  if (rot.size() != 9) throw std::invalid_argument("rot must be [3, 3] float64");
   const ParaboloidGrid grid{size, padding};
+  check_outputs(out, area, 2, size + 2 * padding);
   integrate_grid(grid, rot.data(), 2, size + 2 * padding, flatness, equirect_of(pixels), plan,
                  record, out.data(), area.size() ? area.data() : nullptr);
 }
@@ -402,7 +425,12 @@ void paraboloid_footprints(CArray<float> pixels, CArray<double> rot, i64 size, i
 void cube_footprints(CArray<float> pixels, CArray<double> rot, CArray<double> basis, i64 size,
                      FootprintPlan& plan, bool record, Array<float> out, Array<double> area,
                      double flatness) {
+  if (size < 1) throw std::invalid_argument("size >= 1");
+  if (rot.size() != 9 || basis.size() != 54) {
+    throw std::invalid_argument("rot must be [3, 3] and basis [6, 3, 3] float64");
+  }
   const CubeGrid grid{basis.data(), size};
+  check_outputs(out, area, 6, size);
   integrate_grid(grid, rot.data(), 6, size, flatness, equirect_of(pixels), plan, record,
                  out.data(), area.size() ? area.data() : nullptr);
 }

@@ -283,3 +283,49 @@ def test_a_bright_pixel_anywhere_keeps_its_energy(log_height, position, yaw):
     omega = proj.cube_texel_solid_angles(cube_size)
     cube_energy = sum(np.einsum("ji,jic->c", omega, cube[f].astype(np.float64)) for f in range(6))
     assert abs(cube_energy[0] / bright - 1.0) <= AREA_BOUND
+
+
+def _axis_rotation(axis, degrees: float) -> np.ndarray:
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    cross = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = math.radians(degrees)
+    return np.ascontiguousarray(np.eye(3) + math.sin(a) * cross + (1 - math.cos(a)) * cross @ cross)
+
+
+@pytest.mark.parametrize("degrees", [90.0, 270.0])
+def test_a_texel_holding_both_poles_is_its_own_footprint(degrees):
+    """A one-texel face covers more than a hemisphere; turned so both source poles lie inside,
+    its boundary goes round neither: its area and mean are still its own (found by an
+    adversarial pass: the complement, area A - 4 pi, came back)."""
+    rot = _axis_rotation((1.0, 0.0, 1.0), degrees)
+    pixels = np.zeros((64, 128, 3), np.float32)
+    pixels[:, :64] = 1.0
+    faces, area = _faces(pixels, rot, 1, 0)
+    assert np.abs(area / pb.texel_solid_angles(1, 0) - 1.0).max() <= AREA_BOUND
+    for face in (0, 1):
+        mean, bound = _reference(pixels, rot, _dp_corners(1, 0, face), np.array([[0, 0]]))
+        assert abs(faces[face, 0, 0, 0] - mean[0, 0]) <= bound[0, 0]
+
+
+def test_the_kernels_refuse_arrays_of_the_wrong_shape():
+    pixels = np.ones((8, 16, 3), np.float32)
+    rot, basis = np.eye(3), np.ascontiguousarray(gl_basis())
+    empty = np.zeros(0)
+    cases = [
+        (np.ones((8, 16, 4), np.float32), np.empty((2, 10, 10, 3), np.float32), empty),  # RGBA
+        (pixels, np.empty((2, 9, 10, 3), np.float32), empty),  # out of another grid
+        (pixels, np.empty((2, 10, 10, 3), np.float32), np.empty(5)),  # area too small
+    ]
+    for source, out, area in cases:
+        with pytest.raises(ValueError):
+            resample.paraboloid_footprints(
+                source, rot, 8, 1, resample.FootprintPlan(), False, out, area
+            )
+    plan = resample.FootprintPlan()
+    resample.cube_footprints(
+        pixels, rot, basis, 8, plan, True, np.empty((6, 8, 8, 3), np.float32), empty
+    )
+    with pytest.raises(ValueError, match="another grid"):  # a plan replayed on another size
+        resample.cube_footprints(
+            pixels, rot, basis, 4, plan, False, np.empty((6, 4, 4, 3), np.float32), empty
+        )
