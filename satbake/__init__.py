@@ -31,7 +31,7 @@ __all__ = [
 
 _LAZY = {
     "bake": "satbake.pipeline:bake",
-    "build_sat": "satbake.sat:build_sat",
+    "build_sat": "satbake.backends:build_sat",
     "SatTable": "satbake.sat:SatTable",
     "load_probe": "satbake.probe:load_probe",
     "Probe": "satbake.probe:Probe",
@@ -41,10 +41,11 @@ _LAZY = {
 }
 
 if TYPE_CHECKING:
+    from satbake.backends import build_sat
     from satbake.paraboloid import Faces, to_dual_paraboloid
     from satbake.pipeline import bake
     from satbake.probe import Probe, load_probe
-    from satbake.sat import SatTable, build_sat
+    from satbake.sat import SatTable
     from satbake.settings import Settings
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from satbake.engine_formats import check_cube_levels, rgba_texels, write_bytes_atomic
+from satbake.cube_texels import check_cube_levels, rgba_texels, write_bytes_atomic
 
 MAGIC = b"DDS "
 DXGI_FORMAT_R32G32B32A32_FLOAT = 2

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from satbake import __version__
-from satbake.engine_formats import (
+from satbake.cube_texels import (
     check_cube_levels,
     check_pixel_type,
     rgba_texels,

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from satbake import projections as proj
-from satbake.engine_formats import atomic_output
+from satbake.cube_texels import atomic_output
 from satbake.errors import OutputError
 
 Lookup = Callable[[np.ndarray], np.ndarray]

@@ -608,26 +608,3 @@ def direct_filter(image: np.ndarray, order: int, width: int) -> np.ndarray:
     out[half : m - half, half : m - half] = inner
     return out
 
-
-def build_sat(
-    image: np.ndarray,
-    order: int = 1,
-    backend: str = "auto",
-    encoding: str = "paper",
-    max_width: int | None = None,
-) -> SatTable:
-    """Build the order-``order`` offset SAT of an ``[M, M, C]`` float image on ``backend``.
-
-    The public one-table entry point; the bake pipeline uses :mod:`satbake.backends` directly to
-    build many tables on one opened backend.
-    """
-    from satbake import backends
-
-    img = np.ascontiguousarray(image, dtype=np.float32)
-    if img.ndim == 2:
-        img = img[..., None]
-    if img.ndim != 3 or img.shape[0] != img.shape[1]:
-        raise ValueError(f"build_sat needs a square [M, M, C] image, got shape {image.shape}")
-    plan = plan_encoding(img, order, encoding, max_width)
-    with backends.open_backend(backend) as bk:
-        return bk.build(img, plan)

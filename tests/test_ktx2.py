@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satbake import engine_formats, ktx2, projections
+from satbake import cube_texels, engine_formats, ktx2, projections
 from satbake.errors import OutputError, SettingsError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -298,7 +298,7 @@ def test_non_power_of_two_chain_rounds_down(tmp_path):
     read = ktx2.read_ktx2(_written(tmp_path, levels, "float"))
     assert [lv.shape[1] for lv in read.levels] == [12, 6, 3, 1]
     with pytest.raises(ValueError, match="level 2 is 5 texels a side"):
-        engine_formats.check_cube_levels([np.zeros((6, s, s, 3)) for s in (10, 5, 5)])
+        cube_texels.check_cube_levels([np.zeros((6, s, s, 3)) for s in (10, 5, 5)])
 
 
 @pytest.mark.parametrize("pixel_type", ["half", "float"])
@@ -307,18 +307,18 @@ def test_rgba_texels_check_every_value_and_keep_them(pixel_type):
     float64 sum cannot overflow); texels are the input (clamped to +-65504 for half), alpha 1."""
     rng = np.random.default_rng(5)
     level = rng.normal(0.0, 1e5, (6, 8, 8, 3)).astype(np.float32)
-    rgba = engine_formats.rgba_texels(level, pixel_type)
+    rgba = cube_texels.rgba_texels(level, pixel_type)
     expect = np.clip(level, -65504.0, 65504.0) if pixel_type == "half" else level
     assert rgba.dtype == np.dtype("<f2" if pixel_type == "half" else "<f4")
     assert np.array_equal(rgba[..., :3], expect.astype(rgba.dtype)) and np.all(rgba[..., 3] == 1)
     huge = np.full((6, 8, 8, 3), np.finfo(np.float32).max, np.float32)
-    engine_formats.rgba_texels(huge, pixel_type)
+    cube_texels.rgba_texels(huge, pixel_type)
     for bad in (np.nan, np.inf, -np.inf):
         for index in ((0, 0, 0, 0), (5, 7, 7, 2), (3, 2, 6, 1)):
             broken = level.copy()
             broken[index] = bad
             with pytest.raises(ValueError, match="finite"):
-                engine_formats.rgba_texels(broken, pixel_type)
+                cube_texels.rgba_texels(broken, pixel_type)
 
 
 def test_bad_arrays_and_options(tmp_path):

@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from satbake.errors import BackendUnavailable, SettingsError
-from satbake.sat import EncodingPlan, SatTable
+from satbake.sat import EncodingPlan, SatTable, plan_encoding
 
 REGISTRY: dict[str, str] = {
     "gl": "satbake.backends.gl:GLBackend",
@@ -172,3 +172,25 @@ def status() -> list[BackendStatus]:
         finally:
             backend.close()
     return rows
+
+
+def build_sat(
+    image: np.ndarray,
+    order: int = 1,
+    backend: str = "auto",
+    encoding: str = "paper",
+    max_width: int | None = None,
+) -> SatTable:
+    """Build the order-``order`` offset SAT of an ``[M, M, C]`` float image on ``backend``.
+
+    The public one-table entry point; the bake pipeline opens a backend once and builds many
+    tables on it.
+    """
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.ndim != 3 or img.shape[0] != img.shape[1]:
+        raise ValueError(f"build_sat needs a square [M, M, C] image, got shape {image.shape}")
+    plan = plan_encoding(img, order, encoding, max_width)
+    with open_backend(backend) as bk:
+        return bk.build(img, plan)
