@@ -109,7 +109,7 @@ def from_source(source: Any, size: int, max_sub: int = 4) -> np.ndarray:
     from satbake import resample  # compiled: equirect (exact footprints) and cube sources
 
     if resample.supports(source):
-        return resample.cube(source, size, k)
+        return resample.cube(source, size, k, gl_basis())
     offsets = (np.arange(k) + 0.5) / k
     oy, ox = np.meshgrid(offsets, offsets, indexing="ij")
     out = np.empty((6, size, size, 3), dtype=np.float32)

@@ -227,7 +227,7 @@ def to_dual_paraboloid(
     from satbake import resample  # compiled: equirect (exact footprints) and cube sources
 
     if resample.supports(probe):
-        faces = resample.dual_paraboloid(probe, size, pad, k)
+        faces = resample.dual_paraboloid(probe, size, pad, k, coordinates(size, pad))
         if resample.exact(probe):
             return Faces(faces, size, pad, 0, "exact-footprints")
         return Faces(faces, size, pad, k)

@@ -230,7 +230,7 @@ class Probe:
             return equirect
         if self.projection in CUBE_PROJECTIONS:
             size = self.pixels.shape[1]
-            padded = _pad_cube(self.pixels).reshape(-1, 3)
+            padded = pad_cube(self.pixels).reshape(-1, 3)
             face_stride = (size + 2) ** 2
 
             def cube(d: np.ndarray) -> np.ndarray:
@@ -1137,7 +1137,7 @@ def _bilinear(
     return out
 
 
-def _pad_cube(faces: np.ndarray) -> np.ndarray:
+def pad_cube(faces: np.ndarray) -> np.ndarray:
     """Faces ``[6, S + 2, S + 2, 3]`` with a one-texel border read from the neighbouring faces.
 
     Each border texel takes the bilinear (clamped) value of the neighbour face at the border

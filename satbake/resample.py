@@ -65,10 +65,8 @@ import numpy as np
 
 from satbake import native
 from satbake import projections as proj
-from satbake.cube import gl_basis
-from satbake.paraboloid import coordinates
 from satbake.plans import plan_cache_bytes
-from satbake.probe import CUBE_PROJECTIONS, Probe, _pad_cube
+from satbake.probe import CUBE_PROJECTIONS, Probe, pad_cube
 
 EQUIRECT, CUBE = 0, 1  # source kinds of the compiled reader
 
@@ -92,7 +90,7 @@ def _source_table(source: Probe) -> tuple[int, np.ndarray, np.ndarray]:
     """(kind, images ``[F, H, W, 3]`` float32, per-face axes ``[6, 4]``) for the reader.
 
     Equirect: one image.  Cube: the six GL faces padded by one texel from their neighbours
-    (:func:`satbake.probe._pad_cube`, as ``Probe.lookup`` reads them), and per face the source
+    (:func:`satbake.probe.pad_cube`, as ``Probe.lookup`` reads them), and per face the source
     axis and sign of its s and t coordinates (``satbake.projections``: sc, tc).
     """
     axes = np.zeros((6, 4))
@@ -100,7 +98,7 @@ def _source_table(source: Probe) -> tuple[int, np.ndarray, np.ndarray]:
         return EQUIRECT, np.ascontiguousarray(source.pixels[None], dtype=np.float32), axes
     axes[:, 0], axes[:, 1] = proj._SC_AXIS, proj._SC_SIGN
     axes[:, 2], axes[:, 3] = proj._TC_AXIS, proj._TC_SIGN
-    return CUBE, np.ascontiguousarray(_pad_cube(source.pixels), dtype=np.float32), axes
+    return CUBE, np.ascontiguousarray(pad_cube(source.pixels), dtype=np.float32), axes
 
 
 def exact(source: Probe) -> bool:
@@ -109,9 +107,12 @@ def exact(source: Probe) -> bool:
     return source.projection == "equirect"
 
 
-def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) -> np.ndarray:
+def dual_paraboloid(
+    source: Probe, size: int, padding: int, supersample: int, coords: np.ndarray
+) -> np.ndarray:
     """Faces ``[2, M, M, 3]`` float32 (front, back), ``M = size + 2 padding``: see module doc.
-    ``supersample`` applies to cube sources only."""
+    ``supersample`` and ``coords`` (the texel centres' s or t,
+    :func:`satbake.paraboloid.coordinates`) apply to cube sources only."""
     if exact(source):
         m = size + 2 * padding
         out = np.empty((2, m, m, 3), dtype=np.float32)
@@ -120,7 +121,7 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
             _dp_footprints(_pixels(source), _to_source(source), size, padding, plan, record, out)
         return out
     kind, table, axes = _source_table(source)
-    c = coordinates(size, padding)
+    c = np.ascontiguousarray(coords, dtype=np.float64)
     out = np.empty((2, c.size, c.size, 3), dtype=np.float32)
     k = int(supersample)
     rot = _to_source(source)
@@ -132,11 +133,11 @@ def dual_paraboloid(source: Probe, size: int, padding: int, supersample: int) ->
     return out
 
 
-def cube(source: Probe, size: int, supersample: int) -> np.ndarray:
+def cube(source: Probe, size: int, supersample: int, basis: np.ndarray) -> np.ndarray:
     """Cube faces ``[6, S, S, 3]`` float32 in GL cube-map addressing: see module doc.
-    ``supersample`` applies to cube sources only."""
+    ``basis``: :func:`satbake.cube.gl_basis`; ``supersample`` applies to cube sources only."""
     out = np.empty((6, size, size, 3), dtype=np.float32)
-    basis = np.ascontiguousarray(gl_basis(), dtype=np.float64)
+    basis = np.ascontiguousarray(basis, dtype=np.float64)
     if exact(source):
         key: tuple[Any, ...] = ("cube-footprints", _to_source(source).tobytes(), size)
         with _footprint_plan(key, 6 * (size + 1) ** 2) as (plan, record):

@@ -607,4 +607,3 @@ def direct_filter(image: np.ndarray, order: int, width: int) -> np.ndarray:
             inner[:, i, c] = np.convolve(rows[:, i, c], taps[::-1], mode="valid")
     out[half : m - half, half : m - half] = inner
     return out
-
