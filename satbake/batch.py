@@ -56,6 +56,7 @@ __all__ = [
     "expand_inputs",
     "outside_outputs",
     "overall_exit_code",
+    "plan_jobs",
     "run_job",
 ]
 
@@ -721,6 +722,35 @@ def _check_folder(folder: Path) -> None:
             return
 
 
+def plan_jobs(
+    probes: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    settings: Settings,
+    cache_dir: str | os.PathLike[str] | None = None,
+    force: bool = False,
+    needs: Any = None,
+) -> tuple[list[tuple[int, Job]], dict[int, int], list[Path]]:
+    """What every batch (local or ``satbake.cluster``) does first: ``([(i, Job)] in input order,
+    {i: estimate_memory}, destinations)``, after checking OUT and the cache folder and sweeping
+    the staging folders that killed bakes left beside the destinations."""
+    from satbake.staging import sweep_staging
+
+    names = [os.fspath(p) for p in probes]
+    for folder in (out, cache_dir):  # a file in the way fails every probe: say so once (exit 5)
+        if folder is not None:
+            _check_folder(Path(folder))
+    targets = destinations(names, out, naming.reserved_in(out, cache_dir))
+    cache = None if cache_dir is None else os.fspath(cache_dir)
+    queue = [
+        (i, Job(p, str(t), settings, cache, force, needs, tag=i))
+        for i, (p, t) in enumerate(zip(names, targets, strict=True))
+    ]
+    estimates = {i: estimate_memory(job.probe, settings) for i, job in queue}
+    for folder in dict.fromkeys(t.parent for t in targets):  # what killed bakes left
+        sweep_staging(folder)
+    return queue, estimates, targets
+
+
 def bake_many(
     probes: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -738,27 +768,15 @@ def bake_many(
     ``jobs`` None: one per CPU (at most one per probe); 1 bakes in this process.  The memory
     budget is ``settings.max_memory``.  ``cache_dir`` None disables the cache.
     """
-    names = [os.fspath(p) for p in probes]
-    for folder in (out, cache_dir):  # a file in the way fails every probe: say so once (exit 5)
-        if folder is not None:
-            _check_folder(Path(folder))
-    targets = destinations(names, out, naming.reserved_in(out, cache_dir))
-    count = len(names)
+    queue, estimates, targets = plan_jobs(probes, out, settings, cache_dir, force, needs)
+    count = len(queue)
     workers = default_jobs(count) if jobs is None else max(1, jobs)
-    cache = None if cache_dir is None else os.fspath(cache_dir)
-    queue = [
-        (i, Job(p, str(t), settings, cache, force, needs, tag=i))
-        for i, (p, t) in enumerate(zip(names, targets, strict=True))
-    ]
-    estimates = {i: estimate_memory(job.probe, settings) for i, job in queue}
     # Largest first (longest-processing-time order, the estimate standing in for the time): the
     # small probes fill in at the end, so the workers finish together.  Results keep input order.
     queue.sort(key=lambda item: -estimates[item[0]])
     results: dict[int, BakeResult] = {}
     from satbake.staging import sweep_staging
 
-    for folder in dict.fromkeys(t.parent for t in targets):  # what killed bakes left
-        sweep_staging(folder)
     if workers == 1 or count <= 1:
         install_faults()
     pool = WorkerPool(

@@ -45,6 +45,7 @@ __all__ = [
     "PipelineOptions",
     "find_config_file",
     "load_config",
+    "parse_cluster_address",
     "parse_size",
     "read_config_file",
 ]
@@ -68,7 +69,8 @@ class PipelineOptions:
     ``poll_interval``, ``retry_delay`` in seconds (``satbake watch``); ``grace`` is how long a
     stopping daemon lets running bakes finish before abandoning them; ``quarantine_after`` how
     long a file that fails to read must have stayed unchanged before it is quarantined (None:
-    ``max(5 x settle, 10)``; a writer that pauses is waited for that long).
+    ``max(5 x settle, 10)``; a writer that pauses is waited for that long).  ``cluster``:
+    ``tcp://HOST:PORT`` of a Dask scheduler or ``local:N`` (satbake.cluster; None: bake here).
     """
 
     jobs: int | None = None
@@ -81,8 +83,11 @@ class PipelineOptions:
     max_attempts: int = 5
     grace: float = 5.0
     quarantine_after: float | None = None
+    cluster: str | None = None
 
     def __post_init__(self) -> None:
+        if self.cluster is not None:
+            parse_cluster_address(self.cluster)  # a SettingsError naming the value
         if self.jobs is not None and self.jobs < 1:
             raise SettingsError(f"jobs must be >= 1, not {self.jobs}")
         for name in ("settle", "poll_interval", "retry_delay", "grace"):
@@ -102,6 +107,23 @@ class Config:
     options: PipelineOptions
     file: Path | None = None
     origins: Mapping[str, str] = field(default_factory=dict)  # field -> file | env | cli
+
+
+_CLUSTER_SCHEMES = ("tcp", "tls", "ucx", "inproc", "ws", "wss")
+
+
+def parse_cluster_address(text: str) -> tuple[str, int]:
+    """``("local", N)`` for ``local:N``, ``(address, 0)`` for a Dask scheduler's address
+    (``tcp://HOST:PORT``...); else a :class:`SettingsError` (satbake.cluster; no Dask here)."""
+    value = text.strip()
+    scheme, sep, rest = value.partition(":")
+    if scheme == "local" and sep and rest.isdigit() and rest.isascii():
+        if int(rest) < 1:
+            raise SettingsError(f"cluster {text!r}: local:N needs N >= 1 worker")
+        return "local", int(rest)
+    if scheme in _CLUSTER_SCHEMES and rest.startswith("//") and len(rest) > 2:
+        return value, 0
+    raise SettingsError(f"cluster {text!r}: expected tcp://HOST:PORT of a scheduler or local:N")
 
 
 def parse_size(text: str | int) -> int:

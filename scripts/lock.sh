@@ -3,8 +3,10 @@
 #   bash scripts/lock.sh              newest versions within pyproject.toml's ranges
 #   bash scripts/lock.sh --keep       only what changed in pyproject.toml / requirements/*.in
 # user.txt: satbake's runtime dependencies and its build tools (what scripts/example.sh installs);
-# dev.txt: user.txt's versions plus the developers' tools (what scripts/test.sh installs).
-# Both pin every package with its hashes; pip installs them with --require-hashes.
+# dev.txt: user.txt's versions plus the developers' tools (what scripts/test.sh installs);
+# cluster.txt: user.txt's versions plus Dask distributed at dev.txt's versions (the cluster extra,
+# what scripts/setup.sh --cluster installs: docs/distributed.md).
+# All three pin every package with its hashes; pip installs them with --require-hashes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 upgrade=--upgrade
@@ -20,5 +22,8 @@ export CUSTOM_COMPILE_COMMAND="bash scripts/lock.sh"
 "${compile[@]}" -o requirements/user.txt pyproject.toml requirements/build.in
 "${compile[@]}" --extra dev -o requirements/dev.txt pyproject.toml requirements/build.in \
   requirements/dev.in
+"${compile[@]}" --extra cluster -o requirements/cluster.txt pyproject.toml requirements/build.in \
+  requirements/cluster.in
 echo "lock: requirements/user.txt ($(grep -c '==' requirements/user.txt) packages)," \
-  "requirements/dev.txt ($(grep -c '==' requirements/dev.txt) packages)"
+  "requirements/dev.txt ($(grep -c '==' requirements/dev.txt) packages)," \
+  "requirements/cluster.txt ($(grep -c '==' requirements/cluster.txt) packages)"

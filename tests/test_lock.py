@@ -69,6 +69,20 @@ def test_the_developers_lock_has_the_users_versions():
     assert {name: dev.get(name) for name in user} == user
 
 
+def test_the_cluster_lock_is_the_users_plus_dask_at_the_developers_versions():
+    """cluster.txt (satbake[cluster], setup.sh --cluster) is compiled under dev.txt's
+    constraint (requirements/cluster.in): user.txt's versions, and Dask at the versions the
+    developers test with; the dev extra holds the cluster extra."""
+    user, dev, cluster = pins("user.txt"), pins("dev.txt"), pins("cluster.txt")
+    assert {name: cluster.get(name) for name in user} == user
+    assert {name: dev.get(name) for name in cluster} == cluster
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    for spec in extras["cluster"]:
+        assert requirement_name(spec) in cluster, f"{spec} is not in requirements/cluster.txt"
+        assert spec in extras["dev"], f"the dev extra lacks the cluster extra's {spec}"
+    assert "distributed" in cluster and "distributed" not in user  # users' default stays lean
+
+
 def test_build_requirements_are_the_locked_ones():
     """pyproject's [build-system] requires pins exact versions, the ones the lock installs for
     the no-isolation builds of scripts/setup.sh, wheel_check.sh and bench/first_run.py."""
@@ -80,7 +94,7 @@ def test_build_requirements_are_the_locked_ones():
 
 
 def test_lock_files_name_no_index_or_host():
-    for lock in ("user.txt", "dev.txt"):
+    for lock in ("user.txt", "dev.txt", "cluster.txt"):
         text = (REQUIREMENTS / lock).read_text()
         assert not re.search(r"https?://|--index-url|--extra-index-url|--find-links", text), lock
 

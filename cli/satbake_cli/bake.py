@@ -4,6 +4,7 @@ PROBE may be a file, a folder (its probe files) or a glob.  Probes bake in paral
 within the ``--max-memory`` budget, through the content cache (``OUT/.satbake-cache``: an
 unchanged probe is not baked again; ``--force`` rebuilds).  ``--scene`` skips what a glTF scene
 does not use.  Settings come from satbake.toml / [tool.satbake], SATBAKE_* variables and flags.
+``--cluster ADDRESS`` bakes each probe as a task on Dask distributed instead (docs/distributed.md).
 A failing probe never stops the others; each failure is reported on stderr (and in the ``--json``
 summary).  Exit code: 0 all baked, 3 every probe was bad input, 6 some failed, 4/5 as named.
 """
@@ -250,6 +251,12 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
         "--force", action="store_true", help="rebuild even when the cache holds the result"
     )
     run_group.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="bake on Dask distributed: tcp://HOST:PORT of a scheduler, or local:N worker "
+        "processes (OUT on a file system every worker sees; docs/distributed.md)",
+    )
+    run_group.add_argument(
         "--cache-dir", type=Path, metavar="DIR", help="content cache (default OUT/.satbake-cache)"
     )
     run_group.add_argument("--no-cache", action="store_true", help="do not use the content cache")
@@ -303,7 +310,9 @@ def run(args: argparse.Namespace) -> int:
     from satbake import batch, naming
     from satbake.config import CACHE_DIRNAME
 
-    config = config_from_args(args, jobs=args.jobs, cache_dir=args.cache_dir)
+    config = config_from_args(
+        args, jobs=args.jobs, cache_dir=args.cache_dir, cluster=getattr(args, "cluster", None)
+    )
     settings, options = config.settings, config.options
     needs = needs_from_args(args, settings.max_memory)
     if needs is not None and not args.quiet:
@@ -343,18 +352,25 @@ def run(args: argparse.Namespace) -> int:
         for probe, why in renamed.items():
             print(f"satbake: note: {probe}: output folder renamed ({why})", file=sys.stderr)
     start = time.perf_counter()
-    results = batch.bake_many(
-        probes,
-        args.out,
-        settings,
-        jobs=options.jobs,
+    cluster: dict[str, Any] = {}
+    common: dict[str, Any] = dict(
         cache_dir=cache_dir,
         force=args.force,
         needs=needs,
         on_result=report,
         log_level=logging.ERROR if args.quiet else logging.WARNING,
     )
-    progress.stop()
+    try:
+        if options.cluster:
+            from satbake.cluster import bake_cluster
+
+            results = bake_cluster(
+                probes, args.out, settings, address=options.cluster, info=cluster, **common
+            )
+        else:
+            results = batch.bake_many(probes, args.out, settings, jobs=options.jobs, **common)
+    finally:
+        progress.stop()
     entries = [
         {**r.to_json(), **({"renamed": renamed[r.probe]} if r.ok and r.probe in renamed else {})}
         for r in results
@@ -382,7 +398,8 @@ def run(args: argparse.Namespace) -> int:
                 **{kind: outcomes.count(kind) for kind in ("baked", "reused", "unchanged")},
                 "renamed": sum(1 for e in entries if "renamed" in e),
                 "seconds": round(time.perf_counter() - start, 3),
-                "jobs": options.jobs or batch.default_jobs(len(probes)),
+                "jobs": cluster.get("threads") or options.jobs or batch.default_jobs(len(probes)),
+                **({"cluster": options.cluster, **cluster} if options.cluster else {}),
                 "cache_dir": None if cache_dir is None else str(cache_dir),
             },
             "scene": None if needs is None else needs.summary(),
