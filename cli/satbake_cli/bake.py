@@ -93,7 +93,13 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
     faces = p.add_argument_group("faces and tables")
     faces.add_argument("--face-size", type=int, metavar="N", help="texels across [-1, 1] (auto)")
     faces.add_argument("--padding", type=int, metavar="P", help="padding texels (from max width)")
-    faces.add_argument("--supersample", type=int, metavar="K", help="K x K samples per texel")
+    faces.add_argument(
+        "--supersample",
+        type=int,
+        metavar="K",
+        help="K x K samples per texel (cube, angular and mirror-ball probes; equirect probes are "
+        "integrated exactly)",
+    )
     faces.add_argument("--orders", type=_csv_ints, metavar="1,2", help="SAT orders to build")
     faces.add_argument("--encoding", choices=ENCODINGS, help="SAT encoding (default wrap)")
     faces.add_argument("--max-width", type=int, metavar="W", help="widest kernel (N/8)")

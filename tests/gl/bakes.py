@@ -1,8 +1,8 @@
 """Bakes shared by the runtime-shader tests: baked once per test process into a temporary folder.
 
 ``sunrise``: the shared sunrise probe (a 33000 sun over a 0.45 mean: the hardest case for float32
-decoding), 256-texel faces (4 x 4 sub-samples per texel: enough for tests, 4x faster than
-the automatic 8 x 8), SAT orders 1-3 (64- and 128-bit wrap tables, P = 99 for kernels up to
+decoding), 256-texel faces (exact footprints; the ``supersample`` setting here only matters
+for non-equirect probes), SAT orders 1-3 (64- and 128-bit wrap tables, P = 99 for kernels up to
 64 texels), chain roughness 0, 0.3, 0.6, 1 (each level's cube fits its mip of a 128-texel
 chain: nothing is averaged down), every output, KTX2 + DDS cube chains in half floats, a small
 BRDF LUT (32 x 32, 256 samples: the LUT's own tests cover accuracy; here it only has to exist
