@@ -180,15 +180,29 @@ def _plan_bytes(plan: Plan) -> int:
     return int(plan.nbytes)
 
 
+def _stored(key: tuple[Any, ...]) -> Plan | None:
+    """The plan stored under ``key`` (now the most recently used), or None."""
+    with _plans_lock:
+        plan = _plans.get(key)
+        if plan is not None:
+            _plans.move_to_end(key)
+        return plan
+
+
+def _keep(key: tuple[Any, ...], plan: Plan) -> None:
+    """Store a completely recorded plan, dropping the least recently used past the budget."""
+    with _plans_lock:
+        _plans[key] = plan
+        while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
+            _plans.popitem(last=False)
+
+
 @contextlib.contextmanager
 def _footprint_plan(key: tuple[Any, ...], grid_points: int) -> Iterator[tuple[Any, bool]]:
     """(plan, record) for an exact-footprint kernel: the stored plan (record False), a new one
     to record and keep (when it would fit in half of :data:`PLAN_CACHE_BYTES`), or an empty one
     not to record (the kernel then builds geometry a few rows at a time and drops it)."""
-    with _plans_lock:
-        plan = _plans.get(key)
-        if plan is not None:
-            _plans.move_to_end(key)
+    plan = _stored(key)
     if plan is not None:
         yield plan, False
         return
@@ -196,21 +210,16 @@ def _footprint_plan(key: tuple[Any, ...], grid_points: int) -> Iterator[tuple[An
     record = grid_points * FOOTPRINT_BYTES_PER_POINT <= PLAN_CACHE_BYTES // 2
     yield plan, record
     if record and not plan.empty and plan.nbytes <= PLAN_CACHE_BYTES // 2:
-        with _plans_lock:
-            _plans[key] = plan
-            while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
-                _plans.popitem(last=False)
+        _keep(key, plan)
 
 
 def _apply_cached(
     key: tuple[Any, ...], kind: int, table: np.ndarray, k: int, out: np.ndarray
 ) -> bool:
     """Fill ``out`` from the plan stored under ``key``, if there is one."""
-    with _plans_lock:
-        plan = _plans.get(key)
-        if plan is None:
-            return False
-        _plans.move_to_end(key)
+    plan = _stored(key)
+    if plan is None:
+        return False
     plan_f, plan_uv, plan_w = plan
     _apply_kernel(kind, table, plan_f, plan_uv, plan_w, k * k, out.reshape(-1, 3))
     return True
@@ -226,12 +235,8 @@ def _new_plan(samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _store_plan(key: tuple[Any, ...], plan: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     """Keep a plan the kernel has completely recorded (never a partial one)."""
-    if not plan[2].size:
-        return
-    with _plans_lock:
-        _plans[key] = plan
-        while sum(_plan_bytes(p) for p in _plans.values()) > PLAN_CACHE_BYTES:
-            _plans.popitem(last=False)
+    if plan[2].size:
+        _keep(key, plan)
 
 
 def clear_plans() -> None:

@@ -167,13 +167,25 @@ def _reference(
     lobe = Lobe(entry["lobe"], float(entry["roughness"]))
     if not lobe.is_delta:
         return gt.prefiltered(source, dirs, lobe)
-    size = int(entry["size"])
-    reader, k = probe, FOOTPRINT_SAMPLES
     if resampling == "exact-footprints":
-        reader, k = gt.PixelReader(probe), EXACT_FOOTPRINT_SAMPLES
+        return _footprints(
+            gt.PixelReader(probe), int(entry["size"]), EXACT_FOOTPRINT_SAMPLES, dp, cube
+        )
+    return _footprints(probe, int(entry["size"]), FOOTPRINT_SAMPLES, dp, cube)
+
+
+def _footprints(
+    reader: Any,
+    size: int,
+    k: int,
+    dp: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    cube: tuple[np.ndarray, ...] | None,
+) -> np.ndarray:
+    """Footprint averages ``[T, 3]`` of ``reader`` over the sampled texels (``dp``: s, t, face of
+    dual-paraboloid texels; else ``cube``: face, row, column), ``k x k`` sub-samples each."""
     if dp is not None:
         s, t, face = dp
-        out = np.empty(dirs.shape)
+        out = np.empty((face.size, 3))
         for f in (pb.FRONT, pb.BACK):
             sel = face == f
             out[sel] = gt.footprint_average(reader, f, s[sel], t[sel], 2.0 / size, k)
@@ -198,18 +210,11 @@ def _refined(
     worse = np.nonzero(err > REFINE_ABOVE)[0]
     if not worse.size:
         return err
-    size = int(entry["size"])
-    reader = gt.PixelReader(probe)
-    ref = np.empty((worse.size, 3))
-    if dp is not None:
-        s, t, face = (a[worse] for a in dp)
-        for f in (pb.FRONT, pb.BACK):
-            sel = face == f
-            ref[sel] = gt.footprint_average(reader, f, s[sel], t[sel], 2.0 / size, REFINED_SAMPLES)
-    else:
-        assert cube is not None
-        face, row, col = (a[worse] for a in cube)
-        ref = _cube_footprint(reader, face, row, col, size, REFINED_SAMPLES)
+    picked_dp = None if dp is None else (dp[0][worse], dp[1][worse], dp[2][worse])
+    picked_cube = None if cube is None else tuple(a[worse] for a in cube)
+    ref = _footprints(
+        gt.PixelReader(probe), int(entry["size"]), REFINED_SAMPLES, picked_dp, picked_cube
+    )
     out = err.copy()
     out[worse] = _relative(est[worse], ref)
     return out
