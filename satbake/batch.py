@@ -389,19 +389,23 @@ two bakes of three (docs/decisions.md 18).  A library caller's own process is le
 
 
 @contextlib.contextmanager
-def _worker_environment(threads: int) -> Iterator[None]:
-    """While workers are spawned, so they inherit them: :data:`BLAS_THREAD_VARIABLES` set to
-    ``threads`` and :data:`HUGEPAGE_VARIABLE` to 0, each only where unset (a user's own win);
-    this process's environment is restored afterwards."""
-    added = {var: str(threads) for var in BLAS_THREAD_VARIABLES if var not in os.environ}
-    if HUGEPAGE_VARIABLE not in os.environ:
-        added[HUGEPAGE_VARIABLE] = "0"
+def environment_defaults(**values: str) -> Iterator[None]:
+    """``values`` set in ``os.environ`` where unset (a user's own win), for the worker processes
+    spawned meanwhile to inherit; this process's environment is restored afterwards."""
+    added = {k: v for k, v in values.items() if k not in os.environ}
     os.environ.update(added)
     try:
         yield
     finally:
-        for var in added:
-            os.environ.pop(var, None)
+        for name in added:
+            os.environ.pop(name, None)
+
+
+def _worker_environment(threads: int) -> contextlib.AbstractContextManager[None]:
+    """While workers are spawned, so they inherit them: :data:`BLAS_THREAD_VARIABLES` set to
+    ``threads`` and :data:`HUGEPAGE_VARIABLE` to 0, each only where unset."""
+    values = dict.fromkeys(BLAS_THREAD_VARIABLES, str(threads))
+    return environment_defaults(**values, **{HUGEPAGE_VARIABLE: "0"})
 
 
 WORKER_PLAN_CACHE_MIB = 256  # satbake.resample plans a worker keeps for the probes after

@@ -104,7 +104,7 @@ def connect(address: str, settings: Settings, log_level: int = logging.WARNING) 
         try:
             with (
                 batch._worker_environment(threads),
-                _environment(SATBAKE_CPU_THREADS=str(threads)),
+                batch.environment_defaults(SATBAKE_CPU_THREADS=str(threads)),
             ):
                 cluster = distributed.LocalCluster(
                     n_workers=workers,
@@ -138,18 +138,6 @@ def connect(address: str, settings: Settings, log_level: int = logging.WARNING) 
     finally:
         with contextlib.suppress(Exception):
             client.close(timeout=5)
-
-
-@contextlib.contextmanager
-def _environment(**values: str) -> Iterator[None]:
-    """``values`` set in os.environ where unset, for the workers spawned meanwhile."""
-    added = {k: v for k, v in values.items() if k not in os.environ}
-    os.environ.update(added)
-    try:
-        yield
-    finally:
-        for name in added:
-            os.environ.pop(name, None)
 
 
 def worker_memory(client: Any) -> int | None:
