@@ -114,8 +114,8 @@ void split_edge(const Grid& grid, const double* rot, int face, double ax, double
 }
 
 // The boundary geometry of texel rows [row0, row1) of one face of a grid of M x M texels,
-// independent of the source (a resampling plan holds one per face): grid points' chart positions
-// for grid rows row0 .. row1, and per grid row gy one band of the interior points of its M
+// independent of the source (a resampling plan holds one per block of rows): grid points'
+// chart positions for grid rows row0 .. row1, and per grid row gy one band of the points of its M
 // horizontal edges (gx, gy)-(gx + 1, gy) and, for gy < row1, of its M + 1 vertical edges
 // (gx, gy)-(gx, gy + 1).
 struct Geometry {

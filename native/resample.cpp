@@ -317,76 +317,49 @@ std::vector<int> orientation(const Grid& grid, int faces, i64 m, const double* r
   return out;
 }
 
-// A resampling plan of an equirect source: every face's footprint geometry, or none (built on
-// the fly, block by block, which needs a block's memory only).
+// A resampling plan of an equirect source: the footprint geometry of every block of
+// footprint::kBlockRows texel rows of every face, or none (then geometry is built block by block
+// and dropped, which needs a block's memory only).
 struct FootprintPlan {
-  std::vector<footprint::Geometry> faces;
-  i64 m = 0;  // the grid the geometry is of (texels a side)
+  std::vector<footprint::Geometry> blocks;  // [faces x blocks per face]
+  i64 faces = 0, m = 0;                     // the grid the geometry is of
   size_t nbytes() const {
     size_t total = 0;
-    for (const auto& g : faces) total += g.nbytes();
+    for (const auto& g : blocks) total += g.nbytes();
     return total;
   }
 };
 
-// Fills out [F, M, M, 3] (and area, when not empty) from the plan's geometry, or, when `record`
-// is false and the plan is empty, from geometry built block by block and dropped; when `record`
-// is true the plan is built whole first and kept.
+// Fills out [F, M, M, 3] (and area, when not null) block by block: from the plan's geometry when
+// it has some, else from geometry built here, kept in the plan when `record`.
 template <class Grid>
 void integrate_grid(const Grid& grid, const double* rot, int faces, i64 m, double flatness,
                     const footprint::Equirect& src, FootprintPlan& plan, bool record, float* out,
                     double* area) {
-  const std::vector<int> orient = orientation(grid, faces, m, rot);
-  if (!plan.faces.empty() && (plan.m != m || static_cast<int>(plan.faces.size()) != faces)) {
+  const bool replay = !plan.blocks.empty();
+  if (replay && (plan.m != m || plan.faces != faces)) {
     throw std::invalid_argument("a footprint plan of another grid");
   }
-  if (plan.faces.empty() && record) {
-    plan.m = m;
-    plan.faces.resize(static_cast<size_t>(faces));
-    // Per face one geometry; rows of blocks built in parallel, then joined.
-    const i64 blocks = (m + footprint::kBlockRows - 1) / footprint::kBlockRows;
-    std::vector<footprint::Geometry> parts(static_cast<size_t>(faces * blocks));
-    parallel_for(faces * blocks, [&](i64 k) {
-      const int f = static_cast<int>(k / blocks);
-      const i64 row0 = (k % blocks) * footprint::kBlockRows;
-      const i64 row1 = std::min(m, row0 + footprint::kBlockRows);
-      parts[k] = footprint::build_geometry(grid, rot, f, m, row0, row1, orient[f], flatness);
-    });
-    for (int f = 0; f < faces; ++f) {
-      footprint::Geometry& whole = plan.faces[f];
-      whole = std::move(parts[f * blocks]);
-      for (i64 b = 1; b < blocks; ++b) {
-        footprint::Geometry& part = parts[f * blocks + b];
-        // Grid row part.row0 is both the last of `whole` and the first of `part`: keep part's
-        // (it holds the vertical edges below it).
-        whole.corners.resize(whole.corners.size() - static_cast<size_t>(m + 1));
-        whole.band_points.pop_back();
-        whole.band_offsets.pop_back();
-        whole.corners.insert(whole.corners.end(), part.corners.begin(), part.corners.end());
-        for (auto& p : part.band_points) whole.band_points.push_back(std::move(p));
-        for (auto& o : part.band_offsets) whole.band_offsets.push_back(std::move(o));
-        whole.row1 = part.row1;
-      }
-    }
-  }
-  if (!plan.faces.empty()) {
-    parallel_chunks(faces * m, [&](i64 begin, i64 end) {
-      for (i64 row = begin; row < end;) {  // runs of rows of one face
-        const i64 f = row / m, stop = std::min(end, (f + 1) * m);
-        footprint::integrate_rows(plan.faces[f], src, row - f * m, stop - f * m, out, area);
-        row = stop;
-      }
-    });
-    return;
-  }
+  const std::vector<int> orient = orientation(grid, faces, m, rot);
   const i64 blocks = (m + footprint::kBlockRows - 1) / footprint::kBlockRows;
+  record = record && !replay;
+  if (record) {
+    plan.faces = faces;
+    plan.m = m;
+    plan.blocks.resize(static_cast<size_t>(faces * blocks));
+  }
   parallel_for(faces * blocks, [&](i64 k) {
     const int f = static_cast<int>(k / blocks);
     const i64 row0 = (k % blocks) * footprint::kBlockRows;
     const i64 row1 = std::min(m, row0 + footprint::kBlockRows);
-    const footprint::Geometry g =
+    if (replay) {
+      footprint::integrate_rows(plan.blocks[k], src, row0, row1, out, area);
+      return;
+    }
+    footprint::Geometry g =
         footprint::build_geometry(grid, rot, f, m, row0, row1, orient[f], flatness);
     footprint::integrate_rows(g, src, row0, row1, out, area);
+    if (record) plan.blocks[k] = std::move(g);
   });
 }
 
@@ -460,7 +433,7 @@ NB_MODULE(resample, m) {
                             "Every texel's boundary in the equirect chart: a resampling plan.")
       .def(nb::init<>())
       .def_prop_ro("nbytes", &FootprintPlan::nbytes)
-      .def_prop_ro("empty", [](const FootprintPlan& p) { return p.faces.empty(); });
+      .def_prop_ro("empty", [](const FootprintPlan& p) { return p.blocks.empty(); });
   m.def("paraboloid_footprints", &paraboloid_footprints, nb::arg("pixels"), nb::arg("rot"),
         nb::arg("size"), nb::arg("padding"), nb::arg("plan"), nb::arg("record"),
         nb::arg("out").noconvert(), nb::arg("area").noconvert(),
