@@ -60,7 +60,3 @@ foreach(stage IN LISTS SATBAKE_STAGES)
   target_link_libraries(${stage} PRIVATE Threads::Threads)
   install(TARGETS ${stage} LIBRARY DESTINATION satbake/native)
 endforeach()
-
-# The GPU backends' kernel sources travel in the wheel beside the package (satbake.kernels).
-install(DIRECTORY gl/ DESTINATION satbake/_src/gl)
-install(DIRECTORY cl/ DESTINATION satbake/_src/cl)

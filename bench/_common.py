@@ -28,8 +28,8 @@ RESULTS = ROOT / "bench" / "results"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from satbake import paraboloid as pb  # noqa: E402
-from satbake.sat import kernel_1d  # noqa: E402
+from satbake.geometry import paraboloid as pb  # noqa: E402
+from satbake.sat.tables import kernel_1d  # noqa: E402
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
 
@@ -45,7 +45,7 @@ def load_average() -> list[float]:
 
 def machine_info(gl: Any = None, cl: Any = None) -> dict[str, Any]:
     """CPU model, cores, platform and library versions; GL renderer and CL device if open."""
-    from satbake.backends.cpu import cpu_model
+    from satbake.sat.backends.cpu import cpu_model
 
     info: dict[str, Any] = {
         "cpu_model": cpu_model(),
@@ -146,7 +146,7 @@ def fmt(x: float | None) -> str:
 def _probe(name: str) -> Any:
     import logging
 
-    from satbake.probe import load_probe
+    from satbake.source.probe import load_probe
 
     logging.getLogger("satbake").setLevel(logging.ERROR)  # "no colour space" notices
     return load_probe(SHARED_PROBES / f"{name}.exr")
@@ -251,8 +251,8 @@ def direct_lines(
     image: np.ndarray, order: int, width: int, padding: int, rows: np.ndarray, cols: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Float64 direct convolution of ``image`` ``[M, M]`` with the centred order-``order`` kernel
-    of :func:`satbake.sat.kernel_1d`, on face rows ``rows`` (all N face columns) and face columns
-    ``cols`` (all N face rows); face index ``k`` is table index ``k + padding``.
+    of :func:`satbake.sat.tables.kernel_1d`, on face rows ``rows`` (all N face columns) and face
+    columns ``cols`` (all N face rows); face index ``k`` is table index ``k + padding``.
 
     Returns ``([len(rows), N], [N, len(cols)])``.  All terms are positive, so the relative error
     is below ``2 L 2^-53`` (L taps), about 1e-12 at the widest kernel here.
@@ -324,7 +324,7 @@ def cube_sampler(faces: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     direction on the face that direction belongs to), so lookups blend across edges like
     ``GL_TEXTURE_CUBE_MAP_SEAMLESS``; at the 8 corners the padding is that lookup's value.
     """
-    from satbake import projections as proj
+    from satbake.geometry import projections as proj
 
     table = np.asarray(faces, dtype=np.float64)
     size = table.shape[1]

@@ -6,9 +6,9 @@ For each probe in ``../shared/probes`` it bakes (CPU backend, ``wrap`` tables, d
 * ``paper``:   the paper's methods (``chain_method=paper``, ``diffuse_method=paper``);
 * ``sh9+lights`` and ``sh9``: irradiance only, the two SH alternatives;
 
-runs :func:`satbake.verify.verify` on each (``--samples`` texels per output, seed 0) and writes
-``bench/results/accuracy.json`` and a Markdown table ``bench/results/accuracy.md`` (pasted into
-``docs/accuracy.md``).  Usage::
+runs :func:`satbake.check.verify.verify` on each (``--samples`` texels per output, seed 0) and
+writes ``bench/results/accuracy.json`` and a Markdown table ``bench/results/accuracy.md``
+(pasted into ``docs/accuracy.md``).  Usage::
 
     PYTHONPATH=.:cli python bench/accuracy_report.py [--samples 512] [--probes DIR] [--out DIR]
 
@@ -37,8 +37,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def run(probes: list[Path], samples: int, work: Path) -> dict[str, Any]:
-    from satbake.pipeline import bake
-    from satbake.verify import verify
+    from satbake.check.verify import verify
+    from satbake.pipeline.flow import bake
 
     results: dict[str, Any] = {"samples": samples, "probes": {}}
     for probe in probes:

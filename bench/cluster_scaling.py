@@ -2,9 +2,10 @@
 
 A batch of small probes (the shared probes downsampled to 128 x 64, each scaled by its own seeded
 gain, so the content cache never answers one probe with another's result) is baked into a fresh
-OUT by ``satbake.batch.bake_many`` with ``--jobs`` 1 and 2, and by ``satbake.cluster`` on a
-``distributed.LocalCluster`` of 1 and 2 single-threaded worker processes (started before the
-clock, and reported separately: a farm's workers are already running).  Each row is the median
+OUT by ``satbake.service.batch.bake_many`` with ``--jobs`` 1 and 2, and by
+``satbake.service.cluster`` on a ``distributed.LocalCluster`` of 1 and 2 single-threaded worker
+processes (started before the clock, and reported separately: a farm's workers are already
+running).  Each row is the median
 of ``--repeat`` runs.  Printed and written to ``bench/results/cluster_scaling.{md,json}``.
 
     .venv/bin/python bench/cluster_scaling.py                  # 2-core default: 1 and 2
@@ -72,7 +73,7 @@ def main() -> int:
 
     import distributed
 
-    from satbake import batch, cluster
+    from satbake.service import batch, cluster
     from satbake.settings import Settings
 
     settings = Settings(

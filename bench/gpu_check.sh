@@ -96,7 +96,7 @@ log "NVIDIA OpenCL ICD: ${nv_cl:-none found: $(ls /usr/local/nvidia/lib64 2>&1 |
   nvidia-smi --query-gpu=name,driver_version,memory.total,clocks.max.sm --format=csv 2>&1
   "$PY" - <<'EOF' 2>&1
 import platform, numpy
-from satbake.backends import status
+from satbake.sat.backends import status
 print(f"python {platform.python_version()} numpy {numpy.__version__} on {platform.platform()}")
 for row in status():
     print(f"{row.name:4} {'ok' if row.available else 'NO'}  {row.device or row.reason}")

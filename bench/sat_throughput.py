@@ -42,9 +42,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from satbake.backends import cpu_fast  # noqa: E402
-from satbake.backends.cpu import cpu_model  # noqa: E402
-from satbake.sat import EncodingPlan, plan_encoding, reference_table  # noqa: E402
+from satbake.sat.backends import cpu_fast  # noqa: E402
+from satbake.sat.backends.cpu import cpu_model  # noqa: E402
+from satbake.sat.tables import EncodingPlan, plan_encoding, reference_table  # noqa: E402
 
 BACKENDS = ("cpu-fast", "cpu-reference", "gl-scan", "gl-rd", "cl")
 SEED = 20261213
@@ -68,18 +68,18 @@ class Runner:
         self.name = name
         self.backend: Any = None
         if name.startswith("gl"):
-            from satbake.backends.gl import GLBackend
+            from satbake.sat.backends.gl import GLBackend
 
             self.backend = GLBackend(algorithm=name.split("-")[1])
         elif name == "cl":
-            from satbake.backends.cl import CLBackend
+            from satbake.sat.backends.cl import CLBackend
 
             self.backend = CLBackend()
 
     def device(self) -> str:
         if self.backend is not None:
             return str(self.backend.device())
-        from satbake.backends.cpu import CPUBackend
+        from satbake.sat.backends.cpu import CPUBackend
 
         return CPUBackend(impl=self.name.split("-")[1]).device()
 

@@ -3,8 +3,8 @@
 For each test face (one dual-paraboloid face, luminance, median 1: a shared probe background or a
 synthetic one, plus a hard-edged sun of radiance ``DR`` (the nominal dynamic range, peak / median)
 and 0.5 degrees radius), each order 1-3 and each kernel width, a table is built per encoding and
-backend and filtered (float64 decode, :meth:`satbake.sat.SatTable.sample`), and compared with the
-float64 direct convolution (:func:`bench._common.direct_lines`).  Encodings:
+backend and filtered (float64 decode, :meth:`satbake.sat.tables.SatTable.sample`), and compared with
+the float64 direct convolution (:func:`bench._common.direct_lines`).  Encodings:
 
 ``float32``  a float32 table without offset (``paper`` plan with offset 0; emulated here, not a
              satbake encoding);
@@ -45,13 +45,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _common as bc
 
-from satbake.sat import (
+from satbake.sat.tables import (
     EncodingPlan,
     SatTable,
     direct_filter,
     plan_encoding,
-    required_padding,
 )
+from satbake.settings import padding_for
 
 SEED = 20261213
 ENCODING_LABELS = ("float32", "paper", "float64", "wrap", "wrap-n8")
@@ -136,16 +136,16 @@ QUICK = Grid(
 
 def open_backends(names: list[str], failures: dict[str, str]) -> dict[str, Any]:
     """Open each named backend; record the ones that cannot start."""
-    from satbake.backends.cpu import CPUBackend
+    from satbake.sat.backends.cpu import CPUBackend
 
     def make(name: str) -> Any:
         if name.startswith("cpu"):
             return CPUBackend(impl=name.split("-")[1])
         if name.startswith("gl"):
-            from satbake.backends.gl import GLBackend
+            from satbake.sat.backends.gl import GLBackend
 
             return GLBackend(algorithm=name.split("-")[1])
-        from satbake.backends.cl import CLBackend
+        from satbake.sat.backends.cl import CLBackend
 
         return CLBackend()
 
@@ -231,7 +231,7 @@ def run_case(
     """Every order, width, encoding and backend of one (background, DR, size)."""
     started = time.perf_counter()
     widths = grid.widths(size)
-    p_max = required_padding(max(grid.orders), max(widths))
+    p_max = padding_for(max(grid.orders), max(widths))
     seed = SEED + size
     cache = {} if cache is None else cache
     if (bg, size) not in cache:  # cases come sorted by (size, background): keep only the last
@@ -249,12 +249,12 @@ def run_case(
     for order in grid.orders:
         n8_table = None
         n8_width = max(1, size // 8)
-        p8 = required_padding(order, n8_width)
+        p8 = padding_for(order, n8_width)
         if "cpu-fast" in active:
             img8 = np.ascontiguousarray(bc.crop(face, p_max, p8)[..., None], dtype=np.float32)
             n8_table = active["cpu-fast"].build(img8, make_plan("wrap-n8", img8, order, n8_width))
         for width in widths:
-            pad = required_padding(order, width)
+            pad = padding_for(order, width)
             img32 = np.ascontiguousarray(bc.crop(face, p_max, pad)[..., None], dtype=np.float32)
             if size <= FULL_FACE_MAX:
                 jj, ii = np.mgrid[0:size, 0:size]

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import satbake
-from satbake import sat
+from satbake.sat import tables as sat
 
 HERE = Path(__file__).resolve().parent
 

@@ -1,7 +1,7 @@
 """Bake only what a glTF scene needs: its materials decide the roughness levels and diffuse.
 
 Writes a tiny GLB whose two materials are metals of roughness 0.2 and 0.5, analyses it
-(``satbake.scene.analyse_scene``, what ``satbake bake --scene`` does) and bakes the bundled
+(``satbake.pipeline.scene.analyse_scene``, what ``satbake bake --scene`` does) and bakes the bundled
 probe with and without the scene.  Self-checking: the scene keeps the levels 0.2 (used), 0.4 and
 0.6 (the neighbours of 0.5), skips the others and the diffuse outputs (every material is a pure
 metal), and the manifest says why for each.
@@ -20,7 +20,7 @@ from pathlib import Path
 import pygltflib
 
 import satbake
-from satbake.scene import analyse_scene
+from satbake.pipeline.scene import analyse_scene
 
 HERE = Path(__file__).resolve().parent
 

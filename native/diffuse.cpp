@@ -226,47 +226,6 @@ void ggx_light_sums(CArray<double> queries, CArray<double> dirs, CArray<double> 
   });
 }
 
-// light_sums for the queries [begin, end), in query lanes (lobes.hpp).
-template <i64 Kind>
-SATBAKE_HOT void light_sums_range(const double* queries, const double* dirs, const double* energy,
-                                  i64 light_count, double param, double* out, i64 begin,
-                                  i64 end) {
-  const double a2 = param * param;
-  for (i64 first = begin; first < end; first += kQueryLanes) {
-    const QueryLanes axis(queries, first, end);
-    Lanes r{}, g{}, b{};
-    for (i64 k = 0; k < light_count; ++k) {
-      const Lanes c = axis.dot(dirs + 3 * k);
-      const LaneMask skip = c <= 0.0;
-      const Lanes w = lobe_weight_lanes<Kind>(param, a2, c, skip);
-      r = skip ? r : r + w * energy[3 * k];
-      g = skip ? g : g + w * energy[3 * k + 1];
-      b = skip ? b : b + w * energy[3 * k + 2];
-    }
-    for (i64 q = first; q < std::min(end, first + kQueryLanes); ++q) {
-      const int lane = static_cast<int>(q - first);
-      out[3 * q] = r[lane];
-      out[3 * q + 1] = g[lane];
-      out[3 * q + 2] = b[lane];
-    }
-  }
-}
-
-// out[q] = sum_k w(q . d_k) E_k for queries [Q, 3], light directions dirs [K, 3] and energies
-// energy [K, 3], any lobe kind, skipping the lights behind the lobe (q . d_k <= 0), summed
-// sequentially in light order (bit-identical to the one-query loop); out [Q, 3]. Parallel over
-// queries.
-void light_sums(CArray<double> queries, CArray<double> dirs, CArray<double> energy, i64 kind,
-                double param, Array<double> out) {
-  with_lobe_kind(kind, [&](auto lobe) {
-    parallel_chunks(static_cast<i64>(queries.shape(0)), [&](i64 begin, i64 end) {
-      light_sums_range<decltype(lobe)::value>(queries.data(), dirs.data(), energy.data(),
-                                              static_cast<i64>(dirs.shape(0)), param, out.data(),
-                                              begin, end);
-    });
-  });
-}
-
 // point_ratio for the queries [begin, end), in query lanes (lobes.hpp).
 template <i64 Kind>
 SATBAKE_HOT void point_ratio_range(const double* queries, const double* dirs,
@@ -340,9 +299,6 @@ NB_MODULE(diffuse, m) {
   m.def("ggx_light_sums", &ggx_light_sums, nb::arg("queries"), nb::arg("dirs"),
         nb::arg("energy"), nb::arg("alpha"), nb::arg("out").noconvert(), release,
         "out [Q, 3] = sum_k w_GGX(q . d_k) E_k, reassociated (SIMD partial sums).");
-  m.def("light_sums", &light_sums, nb::arg("queries"), nb::arg("dirs"), nb::arg("energy"),
-        nb::arg("kind"), nb::arg("param"), nb::arg("out").noconvert(), release,
-        "out [Q, 3] = sum_k w(q . d_k) E_k, sequential.");
   m.def("point_ratio", &point_ratio, nb::arg("queries"), nb::arg("dirs"), nb::arg("values"),
         nb::arg("omega"), nb::arg("kind"), nb::arg("param"), nb::arg("out").noconvert(), release,
         "out [Q, 3] = sum w v Omega / sum w Omega per query (0 where the sum of w is 0).");

@@ -8,14 +8,14 @@ Public API (stable names; see README and docs/):
 * :func:`bake` - the whole pipeline into an output folder with ``manifest.json``.
 * :class:`Settings` - every option that changes a bake's output.
 
-Importing satbake imports no GPU package: backends load lazily (``satbake.backends``).
+Importing satbake imports no GPU package: backends load lazily (``satbake.sat.backends``).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from satbake._version import __version__
 
 __all__ = [
     "Faces",
@@ -30,23 +30,23 @@ __all__ = [
 ]
 
 _LAZY = {
-    "bake": "satbake.pipeline:bake",
-    "build_sat": "satbake.backends:build_sat",
-    "SatTable": "satbake.sat:SatTable",
-    "load_probe": "satbake.probe:load_probe",
-    "Probe": "satbake.probe:Probe",
-    "to_dual_paraboloid": "satbake.paraboloid:to_dual_paraboloid",
-    "Faces": "satbake.paraboloid:Faces",
+    "bake": "satbake.pipeline.flow:bake",
+    "build_sat": "satbake.sat.backends:build_sat",
+    "SatTable": "satbake.sat.tables:SatTable",
+    "load_probe": "satbake.source.probe:load_probe",
+    "Probe": "satbake.source.probe:Probe",
+    "to_dual_paraboloid": "satbake.source.faces:to_dual_paraboloid",
+    "Faces": "satbake.source.faces:Faces",
     "Settings": "satbake.settings:Settings",
 }
 
 if TYPE_CHECKING:
-    from satbake.backends import build_sat
-    from satbake.paraboloid import Faces, to_dual_paraboloid
-    from satbake.pipeline import bake
-    from satbake.probe import Probe, load_probe
-    from satbake.sat import SatTable
+    from satbake.pipeline.flow import bake
+    from satbake.sat.backends import build_sat
+    from satbake.sat.tables import SatTable
     from satbake.settings import Settings
+    from satbake.source.faces import Faces, to_dual_paraboloid
+    from satbake.source.probe import Probe, load_probe
 
 
 def __getattr__(name: str) -> Any:

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 from satbake.errors import SettingsError
-from satbake.plans import plan_cache_bytes
 from satbake.settings import Settings
 
 if sys.version_info >= (3, 11):
@@ -47,17 +46,41 @@ __all__ = [
     "load_config",
     "parse_cluster_address",
     "parse_size",
+    "plan_cache_bytes",
     "read_config_file",
 ]
 
 ENV_PREFIX = "SATBAKE_"
 CONFIG_FILE = "satbake.toml"
-CACHE_DIRNAME = ".satbake-cache"  # the content cache's folder under OUT by default (satbake.cache)
+# The content cache's folder under OUT by default (satbake.pipeline.cache).
+CACHE_DIRNAME = ".satbake-cache"
 PYPROJECT = "pyproject.toml"
 _NONE_WORDS = ("", "none", "auto", "null")
 _TRUE = ("1", "true", "yes", "on")
 _FALSE = ("0", "false", "no", "off")
 _SIZE_UNITS = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def plan_cache_bytes(env: Mapping[str, str] | None = None) -> int:
+    """``$SATBAKE_PLAN_CACHE_MIB`` in bytes (0 when unset or negative); not an integer is a
+    :class:`~satbake.errors.SettingsError`, raised when the environment is read, before any bake.
+
+    The budget for probe-independent precomputations a long-lived process keeps: batch workers
+    and the watch daemon bake many probes per process; what depends only on the geometry of a
+    bake (where resampling reads the source: :mod:`satbake.source.resample`) is recorded once and
+    replayed, bit-identically, within this many bytes (default 0: a one-probe process records
+    nothing; :mod:`satbake.service.batch` workers use 256 MiB), least recently used dropped first.
+    """
+    value = (os.environ if env is None else env).get("SATBAKE_PLAN_CACHE_MIB", "0") or "0"
+    try:
+        mib = int(value)
+    except ValueError:
+        raise SettingsError(
+            f"environment: SATBAKE_PLAN_CACHE_MIB must be an integer (MiB), not {value!r}"
+        ) from None
+    return max(0, mib) << 20
+
+
 _ENV_CHECKS = {"PLAN_CACHE_MIB": plan_cache_bytes}  # SATBAKE_* names that are no field
 
 
@@ -70,7 +93,9 @@ class PipelineOptions:
     stopping daemon lets running bakes finish before abandoning them; ``quarantine_after`` how
     long a file that fails to read must have stayed unchanged before it is quarantined (None:
     ``max(5 x settle, 10)``; a writer that pauses is waited for that long).  ``cluster``:
-    ``tcp://HOST:PORT`` of a Dask scheduler or ``local:N`` (satbake.cluster; None: bake here).
+    ``tcp://HOST:PORT`` of a Dask scheduler or ``local:N`` (satbake.service.cluster; None: bake
+    here).  ``satbake watch`` adds the switches only the daemon has
+    (``satbake.service.watch.WatchOptions``, a subclass).
     """
 
     jobs: int | None = None
@@ -114,7 +139,8 @@ _CLUSTER_SCHEMES = ("tcp", "tls", "ucx", "inproc", "ws", "wss")
 
 def parse_cluster_address(text: str) -> tuple[str, int]:
     """``("local", N)`` for ``local:N``, ``(address, 0)`` for a Dask scheduler's address
-    (``tcp://HOST:PORT``...); else a :class:`SettingsError` (satbake.cluster; no Dask here)."""
+    (``tcp://HOST:PORT``...); else a :class:`SettingsError` (satbake.service.cluster; no Dask
+    here)."""
     value = text.strip()
     scheme, sep, rest = value.partition(":")
     if scheme == "local" and sep and rest.isdigit() and rest.isascii():

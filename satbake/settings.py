@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -17,13 +18,12 @@ from typing import Any
 
 from satbake.errors import SettingsError
 
-# The names the CLI and the validation below need, kept here so that building the command line
-# (the batch parent, before it spawns its workers) imports neither numpy nor the compiled
-# kernels; PROJECTIONS is satbake.probe's own, the others repeat their owner's tuple (tests
-# compare them).
-ENCODINGS = ("float64", "paper", "wrap")  # satbake.sat.ENCODINGS
-ORDERS = (1, 2, 3)  # satbake.sat.ORDERS
-PROJECTIONS = (  # what satbake.probe reads (it imports this tuple)
+# The choices of every setting are owned here, the foundation layer: the modules that implement
+# them import these tuples (none keeps a copy), and building the command line (the batch parent,
+# before it spawns its workers) imports neither numpy nor the compiled kernels.
+ENCODINGS = ("float64", "paper", "wrap")  # SAT encodings (satbake.sat.tables)
+ORDERS = (1, 2, 3)  # SAT orders (satbake.sat.tables)
+PROJECTIONS = (  # what satbake.source.probe reads
     "equirect",
     "cross-h",
     "cross-v",
@@ -33,25 +33,53 @@ PROJECTIONS = (  # what satbake.probe reads (it imports this tuple)
     "angular",
     "mirrorball",
 )
-BACKEND_NAMES = ("auto", "gl", "cl", "cpu")  # satbake.backends.BACKEND_NAMES
+BACKEND_NAMES = ("auto", "gl", "cl", "cpu")  # satbake.sat.backends: "auto" and its REGISTRY
 
 
 def padding_for(order: int, max_width: int) -> int:
-    """P >= n (w_max + 1) / 2 + 1 (conventions.md section 3); also ``satbake.paraboloid``'s."""
+    """Padding P so that every centred order-n kernel of width <= max_width at a face texel reads
+    inside the face: its lowest read at texel i is ``i - n (w + 1) / 2`` (rounded down), so
+    ``P >= n (w_max + 1) / 2 + 1`` (conventions.md section 3) keeps every read at index >= 1."""
     return -(-order * (max_width + 1) // 2) + 1
 
 
+def auto_face_size(texel_angle: float) -> int:
+    """Largest power of two <= 4 / texel_angle, clamped to [64, 2048].
+
+    A face texel spans 4 / N radians at the face centre (its widest), so this gives about one face
+    texel per source texel there: 512 for a 1024 x 512 equirect (texel 2 pi / 1024).
+    """
+    target = 4.0 / max(texel_angle, 1e-9)
+    return int(min(2048, max(64, 2 ** math.floor(math.log2(target)))))
+
+
+def face_layout(settings: Settings, texel_angle: float) -> tuple[int, int, int]:
+    """(face size N, padding P, max kernel width) of a bake of a probe whose texels are
+    ``texel_angle`` radians across: the one rule, used by the bake and by the batch's memory
+    estimate (which knows the probe only from its header)."""
+    size = settings.face_size or auto_face_size(texel_angle)
+    max_width = settings.max_width or max(1, size // 8)
+    padding = settings.padding
+    if padding is None and not {"sat", "faces"} & set(settings.outputs):
+        padding = 1  # nothing reads the faces' pad but the 1-texel ring of the r = 0 level
+    if padding is None:
+        padding = padding_for(max(settings.orders), max_width)
+    return size, padding, max_width
+
+
 OUTPUT_KINDS = ("faces", "sat", "chain", "irradiance", "sh", "shader", "brdf_lut", "preview")
-FORMATS = ("exr", "ktx2", "dds")  # containers of cube chains / irradiance (EXR always written)
-PIXEL_TYPES = ("half", "float")  # KTX2 / DDS texels (satbake.engine_formats)
-SHADER_LANGUAGES = ("glsl", "hlsl", "msl")  # satbake.shader (hlsl / msl need glslang + spirv-cross)
-BRDF_LUT_VARIANTS = ("gltf", "multiscatter")  # satbake.brdf_lut.VARIANTS
-PREVIEW_FORMATS = ("hdr", "exr")  # lat-long previews (satbake.previews)
-CHAIN_LOBES = ("ggx", "phong")  # satbake.lobes (docs/chains.md)
-CHAIN_LAYOUTS = ("dual-paraboloid", "cube")  # satbake.chain.LAYOUTS
-DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")  # satbake.diffuse.DIFFUSE_METHODS
-CHAIN_METHODS = ("auto", "paper")  # satbake.chain.plan_levels
-QUALITIES = ("default", "draft")  # satbake.chain.QUALITY_TEXELS: texels across a lobe's median
+CUBE_MAP_FORMATS = ("ktx2", "dds")  # cube map containers (satbake.formats.cube_maps)
+OUTPUT_FORMATS = ("exr", *CUBE_MAP_FORMATS)  # of cube chains / irradiance (EXR always written)
+PIXEL_TYPES = ("half", "float")  # KTX2 / DDS texels (satbake.formats.cube_texels)
+# satbake.runtime.shader (hlsl / msl are translated by glslang + spirv-cross)
+SHADER_LANGUAGES = ("glsl", "hlsl", "msl")
+BRDF_LUT_VARIANTS = ("gltf", "multiscatter")  # satbake.prefilter.brdf_lut
+PREVIEW_FORMATS = ("hdr", "exr")  # lat-long previews (satbake.formats.previews)
+CHAIN_LOBES = ("ggx", "phong")  # prefiltering lobes of the chains (docs/chains.md)
+CHAIN_LAYOUTS = ("dual-paraboloid", "cube")  # satbake.prefilter.chain
+DIFFUSE_METHODS = ("brute", "sh9+lights", "sh9", "paper")  # satbake.prefilter.diffuse.irradiance
+CHAIN_METHODS = ("auto", "paper")  # the chain_method setting (satbake.prefilter.chain.plan_levels)
+QUALITIES = ("default", "draft")  # satbake.prefilter.chain.QUALITY_TEXELS: texels per lobe median
 EXR_COMPRESSIONS = ("none", "zip", "zips", "piz", "rle", "b44", "dwaa", "dwab", "pxr24", "zstd")
 
 
@@ -65,7 +93,7 @@ class Settings:
     ``P = n (max_width + 1) / 2 + 1`` for the highest order written.
     """
 
-    # Probe reading (satbake.probe.load_probe)
+    # Probe reading (satbake.source.probe.load_probe)
     projection: str = "auto"
     layer: str | None = None
     rotate: float = 0.0
@@ -86,9 +114,9 @@ class Settings:
     encoding: str = "wrap"
     max_width: int | None = None
     backend: str = "auto"
-    # Chains and diffuse (satbake.chain / satbake.diffuse, docs/chains.md): roughness levels
-    # k / (levels - 1) unless ``roughness`` lists them; lights brighter than light_threshold x the
-    # mean luminance are integrated exactly.
+    # Chains and diffuse (satbake.prefilter.chain / satbake.prefilter.diffuse, docs/chains.md):
+    # roughness levels k / (levels - 1) unless ``roughness`` lists them; lights brighter than
+    # light_threshold x the mean luminance are integrated exactly.
     lobe: str = "ggx"
     levels: int = 6
     roughness: tuple[float, ...] | None = None
@@ -99,8 +127,9 @@ class Settings:
     light_threshold: float = 8.0
     # Outputs
     outputs: tuple[str, ...] = OUTPUT_KINDS
-    # Engine outputs (satbake.runtime, satbake.shader; docs/outputs.md, docs/runtime-shader.md)
-    formats: tuple[str, ...] = FORMATS
+    # Engine outputs (satbake.runtime.spec, satbake.runtime.shader; docs/outputs.md,
+    # docs/runtime-shader.md)
+    formats: tuple[str, ...] = OUTPUT_FORMATS
     pixel_type: str = "half"
     shader_languages: tuple[str, ...] = ("glsl",)
     brdf_lut: str = "gltf"
@@ -184,7 +213,7 @@ class Settings:
 
     def _check_engine(self) -> None:
         for name, values, allowed in (
-            ("formats", self.formats, FORMATS),
+            ("formats", self.formats, OUTPUT_FORMATS),
             ("shader_languages", self.shader_languages, SHADER_LANGUAGES),
         ):
             unknown = set(values) - set(allowed)
@@ -192,7 +221,7 @@ class Settings:
                 raise SettingsError(f"unknown {name} {sorted(unknown)}; expected {allowed}")
         # EXR is always written (satbake verify and the runtime shader read it)
         object.__setattr__(
-            self, "formats", tuple(f for f in FORMATS if f in {"exr", *self.formats})
+            self, "formats", tuple(f for f in OUTPUT_FORMATS if f in {"exr", *self.formats})
         )
         object.__setattr__(self, "shader_languages", tuple(dict.fromkeys(self.shader_languages)))
         choices: tuple[tuple[str, str, tuple[str, ...]], ...] = (

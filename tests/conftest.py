@@ -1,28 +1,20 @@
-"""Shared fixtures: seeded randomness, strict floating point, the shared probes."""
+"""Shared fixtures: seeded randomness, strict floating point, no user backend.
+
+Helpers that tests import (paths, synthetic images and probes, readers) live in
+``tests/helpers``; this file only holds fixtures, which pytest hands to tests by name.
+"""
 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-SHARED_PROBES = ROOT.parent / "shared" / "probes"
-EXAMPLE_PROBE = ROOT / "examples" / "probes" / "courtyard.exr"
-
-
-def shared_probes() -> list[Path]:
-    """The three CC0 probes beside the checkout (CI lays ../shared beside its clone)."""
-    probes = sorted(SHARED_PROBES.glob("*.exr"))
-    assert probes, f"no shared probes found in {SHARED_PROBES}"
-    return probes
-
 
 @pytest.fixture
 def rng() -> np.random.Generator:
-    return np.random.default_rng(20261213)
+    return np.random.default_rng(20261213)  # tests/refs/make_libktx_refs.py uses the same seed
 
 
 @pytest.fixture(autouse=True)

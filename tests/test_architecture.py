@@ -1,9 +1,11 @@
-"""The import graph of ``satbake/`` and ``cli/``, built from the sources: no circles.
+"""The import graph of ``satbake/`` and ``cli/``, built from the sources: no circles, no
+upward imports.
 
 Every ``import`` and ``from ... import`` of a project module counts, at module level or inside a
 function (a lazy import is still a dependency); only ``if TYPE_CHECKING:`` blocks are left out.
 ``from package import name`` is an edge to the submodule when ``name`` is one, else to the
-package.  (issue #15: the layering, upward imports, comes with the package layout.)
+package.  :data:`LAYERS` is the architecture (README "Layout", docs/decisions.md 39): a module
+may import its own package and the layers below it, never one above or beside it.
 """
 
 from __future__ import annotations
@@ -11,9 +13,26 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-from tests.conftest import ROOT
+from tests.helpers.paths import ROOT
 
 SOURCES = {"satbake": ROOT / "satbake", "satbake_cli": ROOT / "cli" / "satbake_cli"}
+
+LAYERS = (  # lowest first; the units of one layer may not import each other
+    ("satbake.errors", "satbake._version"),
+    ("satbake.settings", "satbake.native", "satbake._kernels"),
+    ("satbake.config", "satbake.manifest"),
+    ("satbake.geometry",),
+    ("satbake.source",),
+    ("satbake.sat",),
+    ("satbake.prefilter",),
+    ("satbake.formats",),
+    ("satbake.runtime",),
+    ("satbake.pipeline",),
+    ("satbake.check",),
+    ("satbake.service",),
+    ("satbake",),  # the lazy public API: its own imports are lazy (importlib), below every user
+    ("satbake_cli",),
+)
 
 
 def _modules() -> dict[str, Path]:
@@ -102,13 +121,48 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
+def layer_of(module: str) -> tuple[int, str]:
+    """(rank in :data:`LAYERS`, unit) of a module: the longest unit that contains it."""
+    found = [
+        (rank, unit)
+        for rank, units in enumerate(LAYERS)
+        for unit in units
+        if module == unit or module.startswith(unit + ".")
+    ]
+    if not found:
+        raise AssertionError(f"{module} is in no layer: add its package to LAYERS")
+    return max(found, key=lambda item: len(item[1]))
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    """Every edge to a higher layer, or to another unit of the same layer."""
+    bad = []
+    for module, imported in sorted(graph.items()):
+        rank, unit = layer_of(module)
+        for target in sorted(imported):
+            target_rank, target_unit = layer_of(target)
+            if target_rank > rank or (target_rank == rank and target_unit != unit):
+                bad.append(f"{module} -> {target}")
+    return bad
+
+
 def test_the_graph_sees_the_real_imports():
-    """A graph that found nothing would pass the test below: check known edges are there."""
+    """A graph that found nothing would pass the tests below: check known edges are there."""
     graph = import_graph()
-    assert {"satbake.paraboloid", "satbake.resample", "satbake.sat"} <= graph.keys()
-    assert "satbake.resample" in graph["satbake.paraboloid"]  # a lazy import inside a function
-    assert "satbake.sat" in graph["satbake.backends"]
-    assert "satbake.batch" in graph["satbake_cli.bake"]
+    assert {"satbake.source.faces", "satbake.source.resample", "satbake.sat.tables"} <= graph.keys()
+    assert "satbake.source.resample" in graph["satbake.source.faces"]
+    assert "satbake.sat.tables" in graph["satbake.sat.backends"]
+    assert "satbake.service.batch" in graph["satbake_cli.bake"]
+
+
+def test_the_layer_check_finds_an_upward_import():
+    assert upward_imports({"satbake.geometry.cube": {"satbake.source.probe"}}) == [
+        "satbake.geometry.cube -> satbake.source.probe"
+    ]
+    assert upward_imports({"satbake.settings": {"satbake.native"}}) == [
+        "satbake.settings -> satbake.native"
+    ]
+    assert upward_imports({"satbake.source.probe": {"satbake.geometry.projections"}}) == []
 
 
 def test_the_finder_finds_a_circle():
@@ -118,3 +172,16 @@ def test_the_finder_finds_a_circle():
 
 def test_no_import_circles():
     assert circles(import_graph()) == []
+
+
+def test_no_upward_imports():
+    assert upward_imports(import_graph()) == []
+
+
+def test_every_module_has_a_layer_and_every_package_says_what_it_owns():
+    """Each subpackage's docstring names what it owns and what it may import (README "Layout")."""
+    for module in import_graph():
+        layer_of(module)
+    for folder in sorted(p for p in (ROOT / "satbake").iterdir() if (p / "__init__.py").is_file()):
+        doc = ast.get_docstring(ast.parse((folder / "__init__.py").read_text())) or ""
+        assert "May import" in doc or folder.name in ("native", "_kernels"), folder

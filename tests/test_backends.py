@@ -1,4 +1,4 @@
-"""Every backend reproduces the CPU reference (``satbake.sat.reference_table``).
+"""Every backend reproduces the CPU reference (``satbake.sat.tables.reference_table``).
 
 * ``wrap`` tables must be bit-identical (``np.array_equal``): integer sums modulo 2^64 / 2^128 do
   not depend on the summation order (sat-math.md 3.2), and the quantisation is exact.
@@ -38,9 +38,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from satbake import backends
 from satbake.errors import BackendUnavailable, SettingsError
-from satbake.sat import (
+from satbake.sat import backends
+from satbake.sat.tables import (
     U32,
     U64,
     EncodingPlan,
@@ -50,7 +50,7 @@ from satbake.sat import (
     plan_encoding,
     reference_table,
 )
-from tests import images
+from tests.helpers import images
 
 ALLOW_MISSING = os.environ.get("SATBAKE_ALLOW_MISSING_BACKENDS") == "1"
 SEED = 20261213
@@ -58,7 +58,7 @@ SEED = 20261213
 
 def _cpu(impl: str) -> Callable[[], Any]:
     def make() -> Any:
-        from satbake.backends.cpu import CPUBackend
+        from satbake.sat.backends.cpu import CPUBackend
 
         return CPUBackend(impl=impl)
 
@@ -67,7 +67,7 @@ def _cpu(impl: str) -> Callable[[], Any]:
 
 def _gl(**kwargs: Any) -> Callable[[], Any]:
     def make() -> Any:
-        from satbake.backends.gl import GLBackend
+        from satbake.sat.backends.gl import GLBackend
 
         return GLBackend(**kwargs)
 
@@ -76,7 +76,7 @@ def _gl(**kwargs: Any) -> Callable[[], Any]:
 
 def _cl(**kwargs: Any) -> Callable[[], Any]:
     def make() -> Any:
-        from satbake.backends.cl import CLBackend
+        from satbake.sat.backends.cl import CLBackend
 
         return CLBackend(**kwargs)
 
@@ -295,7 +295,7 @@ def test_gl_vector_packs_match_reference(name: str, size: int, channels: int):
     """GL software profile: SAT_PACK 1, 2 and 4 (as lanes = M * C allows), whole and banded."""
     backend = open_backend(name)
     if backend.profile == "software":
-        from satbake import kernels
+        from satbake import _kernels as kernels
 
         lanes = size * channels
         widest = 4 if lanes % 4 == 0 else 2 if lanes % 2 == 0 else 1
@@ -430,7 +430,7 @@ def test_cl_device_selection(monkeypatch):
     open_backend("cl")
     import pyopencl as cl
 
-    from satbake.backends.cl import select_device
+    from satbake.sat.backends.cl import select_device
 
     first = cl.get_platforms()[0].get_devices()[0]
     assert select_device(cl, "0:0") == first

@@ -17,12 +17,20 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
-from satbake import batch
-from satbake.batch import BakeResult, Job, WorkerPool, bake_many, estimate_memory, image_size
+from satbake.errors import ExitCode
+from satbake.service import batch
+from satbake.service.batch import (
+    Job,
+    WorkerPool,
+    bake_many,
+    estimate_memory,
+    image_size,
+)
 from satbake.settings import Settings
-from tests.conftest import EXAMPLE_PROBE, ROOT
+from tests.helpers import faults
+from tests.helpers.paths import EXAMPLE_PROBE, ROOT
 
 SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
 
@@ -112,36 +120,41 @@ def test_parallel_bake_matches_serial_and_reports_failures_in_order(tmp_path):
     assert [r.ok for r in serial] == [r.ok for r in parallel]
     assert [r.ok for r in parallel] == [True, False, True, True, True]
     assert [Path(r.probe).name for r in parallel] == [Path(p).name for p in inputs]
-    assert parallel[1].exit_code == exitcodes.BAD_INPUT and "bad.exr" in parallel[1].error
+    assert parallel[1].exit_code == ExitCode.BAD_INPUT and "bad.exr" in parallel[1].error
     for p in probes:
         a = (tmp_path / "par" / p.stem / "sat_order2.exr").read_bytes()
         assert a == (tmp_path / "ser" / p.stem / "sat_order2.exr").read_bytes()
-    assert batch.overall_exit_code(parallel) == exitcodes.PARTIAL
+    assert batch.overall_exit_code([r.exit_code for r in parallel]) == ExitCode.PARTIAL
     print(f"\n5 probes (1 bad) on 2 workers: {t_parallel:.2f} s; outputs equal to a serial bake")
 
 
 def test_a_worker_crash_fails_only_its_probe(tmp_path, monkeypatch):
-    """SATBAKE_FAULT_CRASH kills the worker baking 'crash*': the others are retried, then baked."""
+    """The crash fault kills the worker baking 'crash*': the others are retried, then baked."""
     probes = [_probe(tmp_path / f"p{i}.exr", 1.0 + i) for i in range(3)]
     crash = _probe(tmp_path / "crash.exr", 9.0)
-    monkeypatch.setenv("SATBAKE_FAULT_CRASH", "crash")
+    for name, value in faults.env(crash="crash").items():
+        monkeypatch.setenv(name, value)
     results = bake_many(
         [probes[0], crash, probes[1], probes[2]], tmp_path / "out", SETTINGS, jobs=2
     )
     assert [r.ok for r in results] == [True, False, True, True], [r.error for r in results]
-    assert results[1].error_kind == "WorkerDied" and results[1].exit_code == exitcodes.INTERNAL
+    assert results[1].error_kind == "WorkerDied" and results[1].exit_code == ExitCode.INTERNAL
     print(f"\nworker crash: 1 probe failed ({results[1].error}), 3 baked")
 
 
-def test_overall_exit_codes():
-    def r(ok: bool, code: int) -> BakeResult:
-        return BakeResult("p", "o", ok, code, 0.0)
+def test_a_worker_hook_that_names_nothing_is_a_usage_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(batch.WORKER_HOOK_VARIABLE, "tests.helpers.faults:no_such_function")
+    code = main(["bake", str(_probe(tmp_path / "p.exr", 1.0)), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.splitlines()
+    assert code == ExitCode.USAGE and len(err) == 1 and "SATBAKE_WORKER_HOOK" in err[0], err
 
-    assert batch.overall_exit_code([r(True, 0), r(True, 0)]) == exitcodes.OK
-    assert batch.overall_exit_code([r(False, 3), r(False, 3)]) == exitcodes.BAD_INPUT
-    assert batch.overall_exit_code([r(False, 1)]) == exitcodes.INTERNAL
-    assert batch.overall_exit_code([r(True, 0), r(False, 3)]) == exitcodes.PARTIAL
-    assert batch.overall_exit_code([r(False, 3), r(False, 5)]) == exitcodes.PARTIAL
+
+def test_overall_exit_codes():
+    assert batch.overall_exit_code([0, 0]) == ExitCode.OK
+    assert batch.overall_exit_code([3, 3]) == ExitCode.BAD_INPUT
+    assert batch.overall_exit_code([1]) == ExitCode.INTERNAL
+    assert batch.overall_exit_code([0, 3]) == ExitCode.PARTIAL
+    assert batch.overall_exit_code([3, 5]) == ExitCode.PARTIAL
 
 
 def test_cli_globs_jobs_and_json_summary(tmp_path, capsys):
@@ -163,17 +176,17 @@ def test_cli_globs_jobs_and_json_summary(tmp_path, capsys):
         "--jobs",
         "2",
     ]
-    assert main(args) == exitcodes.PARTIAL
+    assert main(args) == ExitCode.PARTIAL
     summary = json.loads(capsys.readouterr().out)
     assert summary["summary"]["ok"] == 3 and summary["summary"]["failed"] == 1
-    assert summary["summary"]["jobs"] == 2 and summary["exit_code"] == exitcodes.PARTIAL
+    assert summary["summary"]["jobs"] == 2 and summary["exit_code"] == ExitCode.PARTIAL
     failed = [r for r in summary["results"] if not r["ok"]]
     assert failed[0]["error_kind"] == "ProbeError" and "empty" in failed[0]["error"]
-    assert main(args) == exitcodes.PARTIAL  # again: the three good ones are unchanged
+    assert main(args) == ExitCode.PARTIAL  # again: the three good ones are unchanged
     again = json.loads(capsys.readouterr().out)
     assert again["summary"]["unchanged"] == 3
     code = main(["bake", str(tmp_path / "nothing*.exr"), "-o", str(tmp_path / "o2")])
-    assert code == exitcodes.BAD_INPUT
+    assert code == ExitCode.BAD_INPUT
     assert "no probe file matches" in capsys.readouterr().err
 
 
@@ -200,10 +213,10 @@ def test_cli_exit_codes_in_a_real_process(tmp_path):
         "1",
     ]
     cases = {
-        exitcodes.OK: [str(EXAMPLE_PROBE)],
-        exitcodes.BAD_INPUT: [str(tmp_path / "bad.exr")],
-        exitcodes.PARTIAL: [str(EXAMPLE_PROBE), str(tmp_path / "bad.exr")],
-        exitcodes.USAGE: [str(EXAMPLE_PROBE), "--orders", "7"],
+        ExitCode.OK: [str(EXAMPLE_PROBE)],
+        ExitCode.BAD_INPUT: [str(tmp_path / "bad.exr")],
+        ExitCode.PARTIAL: [str(EXAMPLE_PROBE), str(tmp_path / "bad.exr")],
+        ExitCode.USAGE: [str(EXAMPLE_PROBE), "--orders", "7"],
     }
     for expected, extra in cases.items():
         result = subprocess.run(
@@ -218,7 +231,7 @@ def test_cli_exit_codes_in_a_real_process(tmp_path):
         text=True,
         timeout=120,
     )
-    assert result.returncode == exitcodes.OK, result.stderr
+    assert result.returncode == ExitCode.OK, result.stderr
     assert json.loads(result.stdout)["results"][0]["ok"] is True
 
 
@@ -241,7 +254,7 @@ def test_json_summary_is_the_only_stdout(tmp_path, capsys, jobs):
             str(jobs),
         ]
     )
-    assert code == exitcodes.OK
+    assert code == ExitCode.OK
     json.loads(capsys.readouterr().out)  # nothing else on stdout
 
 
@@ -276,7 +289,7 @@ sys.exit(main(sys.argv[1:]))
         text=True,
         timeout=120,
     )
-    assert result.returncode == exitcodes.OK, result.stderr
+    assert result.returncode == ExitCode.OK, result.stderr
     assert json.loads(record.read_text()) == []
 
 
@@ -287,7 +300,7 @@ def test_workers_get_their_environment_and_the_caller_keeps_its_own(monkeypatch)
     monkeypatch.delenv(batch.HUGEPAGE_VARIABLE, raising=False)
     monkeypatch.setenv("OMP_NUM_THREADS", "7")  # the user's own value wins
     before = dict(os.environ)
-    with batch._worker_environment(3):
+    with batch.worker_environment(3):
         assert os.environ["OPENBLAS_NUM_THREADS"] == "3" and os.environ["OMP_NUM_THREADS"] == "7"
         assert os.environ[batch.HUGEPAGE_VARIABLE] == "0"
     assert dict(os.environ) == before

@@ -1,8 +1,8 @@
 """Split-sum GGX LUT: importance-sampled LUT against independent float64 quadrature, and files.
 
-Reference: :func:`satbake.brdf_lut.quadrature_integrals` (Gauss-Legendre over the half-vector
-hemisphere, explicit D and V); it is itself checked against a second quadrature over the light
-hemisphere (no change of variables) and against the mirror limit.
+Reference: :func:`satbake.prefilter.brdf_lut.quadrature_integrals` (Gauss-Legendre over the
+half-vector hemisphere, explicit D and V); it is itself checked against a second quadrature
+over the light hemisphere (no change of variables) and against the mirror limit.
 
 Tolerance of the LUT: a Hammersley (quasi-Monte Carlo) estimate of these integrands converges as
 1 / N; on 16 x 16 and 32 x 32 grids the measured maximum error is 1.0 .. 1.6 / N (grazing view,
@@ -18,7 +18,8 @@ import OpenEXR
 import png
 import pytest
 
-from satbake import brdf_lut
+from satbake.formats.brdf_lut import write_brdf_lut
+from satbake.prefilter import brdf_lut
 
 GRID = 16
 
@@ -126,21 +127,21 @@ def test_axes_rows_are_roughness_columns_are_n_dot_v():
 def test_files_read_back_with_independent_readers(tmp_path):
     """EXR through the OpenEXR bindings, PNG through pypng (not OpenImageIO, which wrote them)."""
     lut = brdf_lut.brdf_lut(8, height=4, samples=256)
-    brdf_lut.write_brdf_lut(tmp_path / "lut.exr", lut)
+    write_brdf_lut(tmp_path / "lut.exr", lut)
     with OpenEXR.File(str(tmp_path / "lut.exr"), separate_channels=True) as exr:
         channels = exr.channels()
         assert sorted(channels) == ["G", "R"]
         for c, name in enumerate("RG"):
             assert channels[name].pixels.dtype == np.float32
             np.testing.assert_array_equal(channels[name].pixels, lut[..., c].astype(np.float32))
-    brdf_lut.write_brdf_lut(tmp_path / "lut.png", lut)
+    write_brdf_lut(tmp_path / "lut.png", lut)
     width, height, rows, info = png.Reader(filename=str(tmp_path / "lut.png")).read()
     assert (width, height, info["bitdepth"], info["planes"]) == (8, 4, 16, 3)
     pixels = np.array([list(row) for row in rows]).reshape(4, 8, 3)  # row 0 = first scanline
     np.testing.assert_array_equal(pixels[..., :2], np.round(lut * 65535))
     assert np.all(pixels[..., 2] == 0)
     with pytest.raises(ValueError, match=r"\.exr or \.png"):
-        brdf_lut.write_brdf_lut(tmp_path / "lut.tif", lut)
+        write_brdf_lut(tmp_path / "lut.tif", lut)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lut.exr", "lut.png"]
 
 

@@ -17,15 +17,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
-from satbake import backends
-from satbake.backends.cpu import CPUBackend
-from satbake.cache import Cache, result_class
+from satbake.errors import ExitCode
 from satbake.manifest import read_manifest
-from satbake.pipeline import bake
+from satbake.pipeline.cache import Cache, result_class
+from satbake.pipeline.flow import bake
+from satbake.sat import backends
+from satbake.sat.backends.cpu import CPUBackend
 from satbake.settings import Settings
-from tests.conftest import EXAMPLE_PROBE, ROOT
+from tests.helpers import faults
+from tests.helpers.paths import EXAMPLE_PROBE, ROOT
 
 SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
 
@@ -42,7 +44,7 @@ class OtherCPU(CPUBackend):
 @pytest.fixture
 def work(monkeypatch):
     """Counts of probe loads and table builds in this process."""
-    from satbake import pipeline
+    from satbake.pipeline import flow as pipeline
 
     counts = {"load": 0, "build": 0}
     real_load, real_many = pipeline.load, CPUBackend.build_many
@@ -179,15 +181,15 @@ def test_damaged_sat_entry_is_rebuilt_and_a_failing_store_never_fails_the_bake(t
 
 def test_cli_cache_flags(tmp_path, capsys):
     args = ["bake", str(EXAMPLE_PROBE), "--face-size", "16", "--backend", "cpu", "--json"]
-    assert main([*args, "-o", str(tmp_path / "a"), "--no-cache"]) == exitcodes.OK
+    assert main([*args, "-o", str(tmp_path / "a"), "--no-cache"]) == ExitCode.OK
     assert not (tmp_path / "a" / ".satbake-cache").exists()
-    assert main([*args, "-o", str(tmp_path / "b")]) == exitcodes.OK
+    assert main([*args, "-o", str(tmp_path / "b")]) == ExitCode.OK
     assert (tmp_path / "b" / ".satbake-cache" / "results").is_dir()
     capsys.readouterr()
-    assert main([*args, "-o", str(tmp_path / "b")]) == exitcodes.OK
+    assert main([*args, "-o", str(tmp_path / "b")]) == ExitCode.OK
     summary = json.loads(capsys.readouterr().out)
     assert summary["summary"]["unchanged"] == 1 and summary["results"][0]["outcome"] == "unchanged"
-    assert main([*args, "-o", str(tmp_path / "b"), "--force"]) == exitcodes.OK
+    assert main([*args, "-o", str(tmp_path / "b"), "--force"]) == ExitCode.OK
     assert json.loads(capsys.readouterr().out)["summary"]["baked"] == 1
     assert main([*args, "-o", str(tmp_path / "c"), "--cache-dir", str(tmp_path / "shared")]) == 0
     assert (tmp_path / "shared" / "results").is_dir()
@@ -224,7 +226,7 @@ def test_two_processes_baking_the_same_probe_make_one_correct_result(tmp_path):
         "--cache-dir",
         str(tmp_path / "cache"),
     ]
-    slow = {"SATBAKE_FAULT_SLOW": "0.6"}  # the first bake holds its locks for 0.6 s
+    slow = faults.env(slow=0.6)  # the first bake holds its locks for 0.6 s
     start = time.perf_counter()
     procs = [
         _cli(*args, "-o", str(out), env=slow),

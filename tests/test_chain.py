@@ -1,23 +1,23 @@
-"""Roughness chains (satbake.chain, satbake.cube): SAT evaluator, widths, levels, furnace, energy,
-lobe shape, accuracy against brute force, cube addressing.
+"""Roughness chains (satbake.prefilter.chain, satbake.geometry.cube): SAT evaluator, widths, levels,
+furnace, energy, lobe shape, accuracy against brute force, cube addressing.
 
-Synthetic probes are equirect arrays wrapped in :class:`SyntheticProbe` (the interface
-``to_dual_paraboloid`` and ``groundtruth.source_texels`` use), small enough (64-texel faces) to keep
-the whole file to a few seconds.
+Synthetic probes are equirect arrays wrapped in :class:`SyntheticProbe` of
+``tests/helpers/array_probes.py`` (the interface ``to_dual_paraboloid`` and
+``groundtruth.source_texels`` use), small enough (64-texel faces) to keep the whole file to a few
+seconds.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from satbake import backends, chain, cube
-from satbake import groundtruth as gt
-from satbake import paraboloid as pb
-from satbake import projections as proj
-from satbake.chain import (
+from satbake.check import groundtruth as gt
+from satbake.geometry import cube
+from satbake.geometry import paraboloid as pb
+from satbake.geometry import projections as proj
+from satbake.prefilter import chain
+from satbake.prefilter.chain import (
     LevelSpec,
     blend_widths,
     build_chain,
@@ -30,65 +30,12 @@ from satbake.chain import (
     roughness_levels,
     sat_filter,
 )
-from satbake.diffuse import decompose, face_grid
-from satbake.lobes import Lobe
-from satbake.sat import SatTable, plan_encoding, reference_table
-
-# --------------------------------------------------------------------------------------------
-# Synthetic probes (shared with test_diffuse and test_verify).
-
-
-class SyntheticProbe:
-    """An equirect probe from an array: bilinear lookup (wrap in x, clamp in y), +Y up."""
-
-    projection = "equirect"
-    rotate_deg = 0.0
-    flip_x = False
-
-    def __init__(self, pixels: np.ndarray) -> None:
-        self.pixels = np.ascontiguousarray(pixels, dtype=np.float32)
-
-    @property
-    def texel_angle(self) -> float:
-        return math.pi / self.pixels.shape[0]
-
-    def lookup(self, dirs: np.ndarray) -> np.ndarray:
-        h, w = self.pixels.shape[:2]
-        x, y = proj.dir_to_equirect(dirs, w, h)
-        x, y = x - 0.5, np.clip(y - 0.5, 0.0, h - 1.0)
-        x0, y0 = np.floor(x).astype(np.int64), np.minimum(np.floor(y).astype(np.int64), h - 2)
-        fx, fy = (x - x0)[..., None], (y - y0)[..., None]
-        x0 %= w
-        x1 = (x0 + 1) % w
-        p = self.pixels.astype(np.float64)
-        top = p[y0, x0] * (1 - fx) + p[y0, x1] * fx
-        bottom = p[y0 + 1, x0] * (1 - fx) + p[y0 + 1, x1] * fx
-        return np.asarray(top * (1 - fy) + bottom * fy)
-
-
-def equirect_dirs(height: int) -> np.ndarray:
-    dirs, _ = gt.equirect_texels(height, 2 * height)
-    return dirs.reshape(height, 2 * height, 3)
-
-
-def sky_probe(height: int = 64, sun: float = 2000.0, seed: int = 7) -> SyntheticProbe:
-    """A smooth sky (bright above, dark ground), some texture, and a 1-texel sun at 30 deg up."""
-    d = equirect_dirs(height)
-    rng = np.random.default_rng(seed)
-    base = 0.2 + 1.5 * np.clip(d[..., 1], 0, 1) + 0.3 * d[..., 0] ** 2
-    texture = np.exp(0.4 * rng.standard_normal(d.shape[:2]))
-    img = np.stack([base * texture, base * texture * 0.9, base * 0.8], axis=-1)
-    j, i = height // 3, height // 2
-    img[j, i] = sun
-    return SyntheticProbe(img)
-
-
-def constant_probe(value: float = 0.75, height: int = 32) -> SyntheticProbe:
-    return SyntheticProbe(np.full((height, 2 * height, 3), value))
-
-
-def faces_of(probe: SyntheticProbe, size: int = 64, padding: int = 10) -> pb.Faces:
-    return pb.to_dual_paraboloid(probe, size, padding, supersample=2)
+from satbake.prefilter.diffuse import decompose, face_grid
+from satbake.prefilter.lobes import Lobe
+from satbake.sat import backends
+from satbake.sat.tables import SatTable, plan_encoding, reference_table
+from satbake.source.faces import to_cube, to_dual_paraboloid
+from tests.helpers.array_probes import SyntheticProbe, constant_probe, faces_of, sky_probe
 
 
 @pytest.fixture(scope="module")
@@ -299,7 +246,7 @@ def test_single_bright_texel_reproduces_the_lobe(cpu, threshold):
     texels: 12 %; over the 90 % cone the energy-weighted mean error 4 % (the fit's L1 is 2.1 %).
     """
     probe = _point_light_probe()
-    faces = pb.to_dual_paraboloid(probe, 64, 10, supersample=8)
+    faces = to_dual_paraboloid(probe, 64, 10, supersample=8)
     env = decompose(faces, threshold=threshold)
     lobe = Lobe("ggx", 0.4)
     level = compute_level(env, LevelSpec(1, lobe, 64, "sat"), cpu)
@@ -368,7 +315,8 @@ def test_paper_chain_is_the_single_tent_baseline(cpu):
 
 def test_cube_resampling_uses_gl_addressing():
     """A dual-paraboloid image holding its own texel directions resamples to a cube holding the
-    cube texels' directions (GL table 8.19 via satbake.projections): the bilinear error of a smooth
+    cube texels' directions (GL table 8.19 via satbake.geometry.projections): the bilinear error of
+    a smooth
     field at 32-texel faces (measured 2.5e-3 at the rim, where a texel spans the most angle)."""
     size = 32
     c = pb.coordinates(size, 1)
@@ -385,4 +333,4 @@ def test_cube_resampling_uses_gl_addressing():
 def test_cube_from_source_is_a_footprint_average():
     """Level 0 cubes average the source over each texel (a constant stays, a ramp is exact)."""
     probe = constant_probe(0.5)
-    assert np.allclose(cube.from_source(probe, 8), 0.5, rtol=1e-6)
+    assert np.allclose(to_cube(probe, 8), 0.5, rtol=1e-6)

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
-from satbake import sat
+from satbake.errors import EXIT_CODES_HELP, ExitCode
+from satbake.formats.exr import read_exr_parts
 from satbake.manifest import entries, read_manifest
-from satbake.writers import read_exr_parts
-from tests.conftest import EXAMPLE_PROBE, shared_probes
+from satbake.sat import tables as sat
+from tests.helpers.paths import EXAMPLE_PROBE, ROOT, shared_probes
 
 
 def _write_equirect(path, image):
@@ -56,7 +60,7 @@ def test_bake_shared_probe_writes_decodable_faces_tables_and_manifest(tmp_path, 
             "--json",
         ]
     )
-    assert code == exitcodes.OK
+    assert code == ExitCode.OK
     summary = json.loads(capsys.readouterr().out)
     assert summary["results"][0]["ok"]
     folder = tmp_path / probe.stem
@@ -151,7 +155,7 @@ def test_doctor_lists_every_backend(capsys):
     report = json.loads(capsys.readouterr().out)
     assert {b["name"] for b in report["backends"]} >= {"cpu", "gl", "cl"}
     assert report["auto"]["name"] in {"cpu", "gl", "cl"}  # what `--backend auto` opens here
-    assert code == exitcodes.OK
+    assert code == ExitCode.OK
 
 
 def _bad_inputs(tmp_path):
@@ -180,7 +184,7 @@ def test_every_bad_input_exits_3_with_one_line_naming_the_file_and_leaves_nothin
         out = tmp_path / "out"
         code = main(["bake", str(path), "-o", str(out), "--face-size", "16"])
         err = capsys.readouterr().err.strip().splitlines()
-        assert code == exitcodes.BAD_INPUT, (path.name, err)
+        assert code == ExitCode.BAD_INPUT, (path.name, err)
         assert len(err) == 1 and path.name in err[0] and err[0].startswith("satbake: error:"), err
         assert not out.exists(), f"{path.name}: output folder left behind"
 
@@ -212,7 +216,7 @@ def test_one_bad_probe_does_not_stop_the_others(tmp_path, capsys):
             "--json",
         ]
     )
-    assert code == exitcodes.PARTIAL
+    assert code == ExitCode.PARTIAL
     results = json.loads(capsys.readouterr().out)["results"]
     assert [r["ok"] for r in results] == [False, True]
     assert (tmp_path / "o" / "courtyard" / "manifest.json").exists()
@@ -220,11 +224,23 @@ def test_one_bad_probe_does_not_stop_the_others(tmp_path, capsys):
 
 
 def test_usage_errors_exit_2(tmp_path, capsys):
-    assert main(["bake", str(EXAMPLE_PROBE)]) == exitcodes.USAGE  # no -o
+    assert main(["bake", str(EXAMPLE_PROBE)]) == ExitCode.USAGE  # no -o
     assert (
-        main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--orders", "4"]) == exitcodes.USAGE
+        main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--orders", "4"]) == ExitCode.USAGE
     )
     assert "orders" in capsys.readouterr().err
+
+
+def test_the_command_line_starts_without_numpy_and_ends_help_with_the_exit_codes(capsys):
+    """Importing satbake_cli and building its parser load no numpy (`entry` sets numpy's
+    huge-page variable first); every subcommand's help ends with the one exit-code table."""
+    script = "import sys, satbake_cli; satbake_cli.build_parser(); print('numpy' in sys.modules)"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")])}
+    run = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True)
+    assert run.stdout.strip() == "False", run.stderr
+    for command in ("bake", "watch", "shader", "verify"):
+        assert main([command, "--help"]) == ExitCode.OK
+        assert capsys.readouterr().out.rstrip().endswith(EXIT_CODES_HELP)
 
 
 def test_white_furnace_through_the_whole_pipeline(tmp_path):

@@ -16,12 +16,12 @@ import numpy as np
 import OpenEXR
 import PyOpenColorIO as OCIO
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
-from satbake.errors import ProbeError
+from satbake.errors import ExitCode, ProbeError
 from satbake.manifest import read_manifest
-from satbake.probe import inspect_probe, load_probe
-from tests.probes import write_image
+from satbake.source.probe import inspect_probe, load_probe
+from tests.helpers.probes import write_image
 
 REC709 = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 AP1 = (0.713, 0.293, 0.165, 0.830, 0.128, 0.044, 0.32168, 0.33767)
@@ -139,14 +139,15 @@ def write_hdr(path, pixels, primaries_line: str | None):
 
 @pytest.fixture
 def probe_warnings():
-    """Every record satbake.probe emits at WARNING or above, however the CLI left the loggers."""
+    """Every record satbake.source.probe emits at WARNING or above, however the CLI left the
+    loggers."""
     records: list[logging.LogRecord] = []
 
     class Keep(logging.Handler):
         def emit(self, record: logging.LogRecord) -> None:
             records.append(record)
 
-    logger = logging.getLogger("satbake.probe")
+    logger = logging.getLogger("satbake.source.probe")
     handler, level = Keep(logging.WARNING), logger.level
     logger.addHandler(handler)
     logger.setLevel(logging.WARNING)
@@ -236,7 +237,7 @@ def test_degenerate_chromaticities_are_refused(tmp_path, name, capsys):
     out = tmp_path / "out"
     assert main(["bake", str(path), "-o", str(out), "--face-size", "16", "--outputs", "faces"]) == 3
     err = capsys.readouterr().err.strip().splitlines()
-    assert exitcodes.BAD_INPUT == 3 and len(err) == 1 and problem in err[0], err
+    assert ExitCode.BAD_INPUT == 3 and len(err) == 1 and problem in err[0], err
     assert not out.exists()
     # the option overrides the file, even a broken one
     assert load_probe(path, input_colorspace="ACEScg").source_colorspace == "ACEScg"

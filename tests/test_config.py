@@ -10,13 +10,13 @@ from __future__ import annotations
 import json
 
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
 from satbake.config import find_config_file, load_config, parse_size, read_config_file
-from satbake.errors import SettingsError
+from satbake.errors import ExitCode, SettingsError
 from satbake.manifest import read_manifest
 from satbake.settings import Settings
-from tests.conftest import EXAMPLE_PROBE, ROOT
+from tests.helpers.paths import EXAMPLE_PROBE, ROOT
 
 
 def _write(path, text):
@@ -104,6 +104,7 @@ def test_environment_values_are_typed(tmp_path):
         "SATBAKE_POLL": "true",
         "SATBAKE_EXTRA": '{"note": "x"}',
         "SATBAKE_FAULT_SLOW": "1",  # test hooks and other SATBAKE_* names are not settings
+        "SATBAKE_WORKER_HOOK": "tests.helpers.faults:install",
         "SATBAKE": "/usr/bin/satbake",
     }
     config = load_config(env=env, discover=False)
@@ -131,18 +132,18 @@ def test_cli_reads_the_config_of_the_working_directory(tmp_path, monkeypatch, ca
     _write(tmp_path / "satbake.toml", 'face_size = 16\nbackend = "cpu"\norders = [1]\n')
     (tmp_path / ".git").mkdir()
     monkeypatch.chdir(tmp_path)
-    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out", "-q", "--jobs", "1"]) == exitcodes.OK
+    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out", "-q", "--jobs", "1"]) == ExitCode.OK
     manifest = read_manifest(tmp_path / "out" / "courtyard")
     assert manifest["face_size"] == 16 and manifest["settings"]["orders"] == [1]
     args = ["bake", str(EXAMPLE_PROBE), "-o", "out2", "-q", "--jobs", "1", "--orders", "1,2"]
-    assert main(args) == exitcodes.OK
+    assert main(args) == ExitCode.OK
     assert read_manifest(tmp_path / "out2" / "courtyard")["settings"]["orders"] == [1, 2]
     monkeypatch.setenv("SATBAKE_FACE_SIZE", "24")
-    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out3", "-q", "--jobs", "1"]) == exitcodes.OK
+    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out3", "-q", "--jobs", "1"]) == ExitCode.OK
     assert read_manifest(tmp_path / "out3" / "courtyard")["face_size"] == 24
     monkeypatch.delenv("SATBAKE_FACE_SIZE")
     _write(tmp_path / "satbake.toml", "face_size = 0\n")
-    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out4", "--json"]) == exitcodes.USAGE
+    assert main(["bake", str(EXAMPLE_PROBE), "-o", "out4", "--json"]) == ExitCode.USAGE
     assert "satbake.toml" in capsys.readouterr().err
     code = main(
         [
@@ -158,19 +159,18 @@ def test_cli_reads_the_config_of_the_working_directory(tmp_path, monkeypatch, ca
             "cpu",
         ]
     )
-    assert code == exitcodes.OK
+    assert code == ExitCode.OK
     assert json.loads(capsys.readouterr().out)["results"][0]["ok"]
 
 
 def test_light_names_repeat_their_owners():
-    """satbake.settings / satbake.config keep copies of names the CLI needs without importing
-    numpy or the compiled kernels (tests/test_batch.py); each must equal its owner's."""
-    from satbake import backends, cache, config, paraboloid, probe, sat, settings
+    """satbake.settings / satbake.config name, without importing numpy or the compiled kernels
+    (tests/test_batch.py), things their heavier users define: each must match."""
+    from satbake import config, settings
+    from satbake.pipeline import cache
+    from satbake.sat import backends
 
-    assert settings.ENCODINGS == sat.ENCODINGS and settings.ORDERS == sat.ORDERS
-    assert settings.PROJECTIONS == probe.PROJECTIONS
-    assert settings.BACKEND_NAMES == backends.BACKEND_NAMES
-    assert paraboloid.padding_for is settings.padding_for
+    assert ("auto", *backends.REGISTRY) == settings.BACKEND_NAMES
     assert cache.CACHE_DIRNAME == config.CACHE_DIRNAME
 
 
@@ -186,5 +186,5 @@ def test_quarantine_after_from_a_file_the_environment_or_the_flag(tmp_path, caps
     inbox, out = tmp_path / "in", tmp_path / "out"
     inbox.mkdir()
     code = main(["watch", str(inbox), "-o", str(out), "--once", "--quarantine-after", "-1"])
-    assert code == exitcodes.USAGE
+    assert code == ExitCode.USAGE
     assert "quarantine_after" in capsys.readouterr().err

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from satbake import backends
-from satbake.backends import cpu_fast
-from satbake.backends.cpu import CPUBackend
-from satbake.sat import U32, U64, EncodingPlan, gamma, plan_encoding, reference_table
-from tests import images
+from satbake.sat import backends
+from satbake.sat.backends import cpu_fast
+from satbake.sat.backends.cpu import CPUBackend
+from satbake.sat.tables import U32, U64, EncodingPlan, gamma, plan_encoding, reference_table
+from tests.helpers import images
 
 SEED = 20261214
 

@@ -16,42 +16,14 @@ from __future__ import annotations
 
 import base64
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from satbake import dds, engine_formats
-from tests.test_ktx2 import (
-    SIZE,
-    cube_chain,
-    direction_faces,
-    expected,
-    package_dir,
-    package_entry,
-    run_node,
-)
-
-_BABYLON_SCRIPT = """
-import { readFileSync } from "node:fs";
-import { pathToFileURL } from "node:url";
-const [ddsModule, file] = process.argv.slice(2);
-const { DDSTools } = await import(pathToFileURL(ddsModule).href);
-const bytes = readFileSync(file);
-const data = new Uint8Array(bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.length));
-const info = DDSTools.GetDDSInfo(data);
-const uploads = [];
-const engine = {  // float textures available, so Babylon hands over float32 RGBA per face/mip
-  getCaps: () => ({ s3tc: null, textureFloat: true, textureFloatLinearFiltering: true,
-                    textureHalfFloat: false, textureHalfFloatLinearFiltering: false }),
-  _getRGBABufferInternalSizedFormat: () => 0,
-  _uploadDataToTextureDirectly: (texture, array, face, mip) => uploads.push({ face, mip,
-    type: array.constructor.name,
-    data: Buffer.from(array.buffer, array.byteOffset, array.byteLength).toString("base64") }),
-};
-DDSTools.UploadDDSLevels(engine, {}, data, info, true, info.isCube ? 6 : 1);
-console.log(JSON.stringify({ info, uploads }));
-"""
+from satbake.formats import cube_maps as engine_formats
+from satbake.formats import dds
+from tests.helpers.cube_chains import SIZE, cube_chain, direction_faces, expected
+from tests.helpers.readers import babylon, package_entry, run_node
 
 _PARSE_DDS_SCRIPT = """
 import { readFileSync } from "node:fs";
@@ -62,11 +34,6 @@ const bytes = readFileSync(file);
 const buffer = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.length);
 console.log(JSON.stringify(parse(buffer)));
 """
-
-
-def babylon(path: Path, tmp_path: Path) -> dict:
-    module = package_dir("@babylonjs/core") / "Misc" / "dds.pure.js"
-    return run_node(_BABYLON_SCRIPT, [str(module), str(path)], tmp_path)
 
 
 def babylon_faces(result: dict, levels: int) -> list[np.ndarray]:

@@ -1,4 +1,4 @@
-"""Spherical harmonics, the decomposition and irradiance (satbake.diffuse)."""
+"""Spherical harmonics, the decomposition and irradiance (satbake.prefilter.diffuse)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from satbake import backends, cube
-from satbake import groundtruth as gt
-from satbake import paraboloid as pb
-from satbake.diffuse import (
+from satbake.check import groundtruth as gt
+from satbake.geometry import cube
+from satbake.geometry import paraboloid as pb
+from satbake.prefilter.diffuse import (
     DIFFUSE_METHODS,
     Lights,
     decompose,
@@ -24,9 +24,10 @@ from satbake.diffuse import (
     sh_json,
     sh_project,
 )
-from satbake.lobes import Lobe
-from satbake.settings import DIFFUSE_METHODS as SETTINGS_DIFFUSE_METHODS
-from tests.test_chain import constant_probe, faces_of, sky_probe
+from satbake.prefilter.lobes import Lobe
+from satbake.sat import backends
+from satbake.source.faces import to_dual_paraboloid
+from tests.helpers.array_probes import constant_probe, faces_of, sky_probe
 
 
 def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -146,7 +147,7 @@ def test_brute_irradiance_matches_the_ground_truth():
     one-texel 2.8-degree sun; the faces move its centroid by ~0.5 degree, which matters only
     for normals grazing the sun, where its cosine weight is near 0 (measured max 2.8 %)."""
     probe = sky_probe()
-    env = decompose(pb.to_dual_paraboloid(probe, 64, 10, supersample=8))
+    env = decompose(to_dual_paraboloid(probe, 64, 10, supersample=8))
     dirs = cube.texel_directions(6).reshape(-1, 3)
     ref = gt.irradiance(gt.source_texels(probe), dirs) / math.pi
     got = irradiance(env, dirs, "brute")
@@ -166,15 +167,11 @@ def test_sh_json_is_consistent():
     assert doc["lights"] and {"direction", "energy"} <= set(doc["lights"][0])
 
 
-def test_settings_list_the_same_methods():
-    assert tuple(SETTINGS_DIFFUSE_METHODS) == DIFFUSE_METHODS
-
-
 def test_vectorised_ggx_light_sums_equal_the_sequential_ones():
     """The GGX light loop runs reassociated in SIMD lanes (diffuse._ggx_light_sums): every term
     is >= 0, so it may differ from the sequential sums by at most K eps relative (K lights)."""
-    from satbake.diffuse import _ggx_light_sums, _light_sums
-    from satbake.groundtruth import KIND_GGX
+    from satbake.prefilter.diffuse import _ggx_light_sums
+    from satbake.prefilter.lobes import KIND_GGX, lobe_sums
 
     rng = np.random.default_rng(8)
     queries = rng.normal(size=(2000, 3))
@@ -184,6 +181,6 @@ def test_vectorised_ggx_light_sums_equal_the_sequential_ones():
     energy = rng.lognormal(0.0, 3.0, (41, 3))
     for alpha in (0.04, 0.3, 1.0):
         fast = _ggx_light_sums(queries, dirs, energy, alpha)
-        slow = _light_sums(queries, dirs, energy, KIND_GGX, alpha)
+        slow = lobe_sums(queries, dirs, energy, KIND_GGX, alpha)
         assert np.all(np.abs(fast - slow) <= 41 * np.finfo(float).eps * np.abs(slow))
         assert np.all(fast[np.all(queries @ dirs.T <= 0.0, axis=1)] == 0.0)

@@ -24,14 +24,16 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
 distributed = pytest.importorskip("distributed")  # the cluster extra; dev.txt always has it
 
-from satbake import cluster  # noqa: E402
+from satbake.errors import ExitCode  # noqa: E402
+from satbake.service import cluster  # noqa: E402
 from satbake.settings import Settings  # noqa: E402
-from tests.conftest import shared_probes  # noqa: E402
-from tests.probes import write_image  # noqa: E402
+from tests.helpers import faults  # noqa: E402
+from tests.helpers.paths import shared_probes  # noqa: E402
+from tests.helpers.probes import write_image  # noqa: E402
 
 FLAGS = ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--outputs", "faces,sat"]
 SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
@@ -84,11 +86,11 @@ def probes(tmp_path_factory) -> list[Path]:
 def _tree(out: Path) -> dict[str, object]:
     """Every output file's bytes, and each manifest without what depends on the run: timings,
     the cache's bookkeeping (outcome, tables built or reused; its key is kept), the CPU device's
-    thread count.  ``*.slow`` are the SATBAKE_FAULT_SLOW hook's markers (batch.install_faults)."""
+    thread count.  (The slow fault's ``*.slow`` markers are never published: none is here.)"""
     found: dict[str, object] = {}
     for path in sorted(out.rglob("*")):
         rel = path.relative_to(out).as_posix()
-        if rel.startswith(".") or not path.is_file() or path.suffix == ".slow":
+        if rel.startswith(".") or not path.is_file():
             continue
         if path.name == "manifest.json":
             manifest = json.loads(path.read_text())
@@ -123,7 +125,7 @@ def test_a_cluster_batch_is_byte_identical_to_a_local_one(scheduler, probes, tmp
         capsys, *names, "-o", str(tmp_path / "dask"), "--cluster", scheduler, *FLAGS
     )
     cluster_seconds = time.perf_counter() - start
-    assert local_code == code == exitcodes.OK
+    assert local_code == code == ExitCode.OK
     assert summary["summary"]["tasks"] == PROBES and summary["summary"]["workers"] == 2
     assert summary["summary"]["baked"] == PROBES  # every gain differs: no probe reuses another
     assert [r["probe"] for r in summary["results"]] == names  # input order
@@ -136,7 +138,7 @@ def test_a_cluster_batch_is_byte_identical_to_a_local_one(scheduler, probes, tmp
     again_code, again, _ = _bake(
         capsys, *names, "-o", str(tmp_path / "dask"), "--cluster", scheduler, *FLAGS
     )
-    assert again_code == exitcodes.OK and again["summary"]["unchanged"] == PROBES
+    assert again_code == ExitCode.OK and again["summary"]["unchanged"] == PROBES
 
 
 def test_a_bad_probe_fails_its_task_with_the_local_error(scheduler, probes, tmp_path, capsys):
@@ -149,10 +151,10 @@ def test_a_bad_probe_fails_its_task_with_the_local_error(scheduler, probes, tmp_
     local_code, local, local_err = _bake(
         capsys, *names, "-o", str(tmp_path / "local"), "--jobs", "1", *FLAGS
     )
-    assert code == local_code == exitcodes.PARTIAL
+    assert code == local_code == ExitCode.PARTIAL
     failed = [r for r in summary["results"] if not r["ok"]]
     assert [(r["probe"], r["exit_code"], r["error_kind"]) for r in failed] == [
-        (str(bad), exitcodes.BAD_INPUT, "ProbeError")
+        (str(bad), ExitCode.BAD_INPUT, "ProbeError")
     ]
     assert failed[0]["error"] == next(r for r in local["results"] if not r["ok"])["error"]
     assert "\n" not in failed[0]["error"]
@@ -170,7 +172,7 @@ def test_a_worker_killed_mid_bake_is_rescheduled_and_nothing_partial_is_publishe
     killed: list[int] = []
     seen_partial: list[str] = []
     # Every bake sleeps 1.5 s after its first EXR file, its staging folder half written.
-    with _local_cluster(SATBAKE_FAULT_SLOW="1.5") as local, distributed.Client(local) as client:
+    with _local_cluster(**faults.env(slow=1.5)) as local, distributed.Client(local) as client:
         results: list = []
         errors: list[BaseException] = []
 
@@ -226,7 +228,7 @@ def test_a_scheduler_that_goes_away_ends_the_batch_and_a_rerun_resumes(probes, t
     )
     workers = subprocess.Popen(
         [dask, "worker", "--scheduler-file", info, "--nworkers", "2", "--nthreads", "1"],
-        env={**os.environ, "SATBAKE_FAULT_SLOW": "1.0"},  # every bake: 1 s half written
+        env={**os.environ, **faults.env(slow=1.0)},  # every bake: 1 s half written
         start_new_session=True,
         **quiet,
     )
@@ -260,7 +262,7 @@ def test_a_scheduler_that_goes_away_ends_the_batch_and_a_rerun_resumes(probes, t
         scheduler.wait()
         workers.wait()
     assert len(errors) == 1 and isinstance(errors[0], cluster.ClusterUnavailable), errors
-    assert errors[0].exit_code == exitcodes.NO_BACKEND
+    assert errors[0].exit_code == ExitCode.NO_BACKEND
     assert str(errors[0]).startswith("the Dask scheduler went away (") and "\n" not in str(
         errors[0]
     )
@@ -315,7 +317,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_4(probes, tmp_path, capsy
         ["bake", str(probes[0]), "-o", str(tmp_path / "o"), "--cluster", "tcp://127.0.0.1:9"]
     )
     err = capsys.readouterr().err
-    assert code == exitcodes.NO_BACKEND == 4
+    assert code == ExitCode.NO_BACKEND == 4
     assert err.startswith("satbake: error: tcp://127.0.0.1:9: cannot reach the Dask scheduler")
     assert err.count("\n") == 1
     assert time.perf_counter() - start < 15
@@ -324,7 +326,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_4(probes, tmp_path, capsy
 
 def test_a_bad_cluster_address_is_a_settings_error(tmp_path, capsys):
     code = main(["bake", "x.exr", "-o", str(tmp_path / "o"), "--cluster", "local:0"])
-    assert code == exitcodes.USAGE
+    assert code == ExitCode.USAGE
     assert capsys.readouterr().err.count("\n") == 1
     with pytest.raises(Exception, match="expected tcp://HOST:PORT"):
         cluster.parse_address("host:8786")
@@ -344,7 +346,7 @@ def test_cluster_in_satbake_toml(tmp_path, probes, capsys):
         str(tmp_path / "satbake.toml"),
         *FLAGS,
     )
-    assert code == exitcodes.OK
+    assert code == ExitCode.OK
     assert summary["summary"]["cluster"] == "local:2" and summary["summary"]["workers"] == 2
 
 
@@ -352,7 +354,7 @@ def test_without_dask_the_cluster_is_exit_4_with_the_install_hint(tmp_path, caps
     monkeypatch.setitem(sys.modules, "distributed", None)  # as if the extra were not installed
     code = main(["bake", "x.exr", "-o", str(tmp_path / "o"), "--cluster", "local:2"])
     err = capsys.readouterr().err
-    assert code == exitcodes.NO_BACKEND
+    assert code == ExitCode.NO_BACKEND
     assert err == (
         "satbake: error: --cluster needs Dask distributed, which is not installed (distributed): "
         "pip install 'satbake[cluster]' (or bash scripts/setup.sh --cluster)\n"

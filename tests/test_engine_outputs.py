@@ -2,7 +2,7 @@
 
 Every file is read back by a reader that is not satbake's: KTX2 by ktx-parse (three.js's
 parser), DDS by Babylon.js's importer, EXR by the OpenEXR bindings, PNG by pypng, Radiance HDR
-by the RGBE decoder of tests/test_previews.py (written from the format description).  The
+by the RGBE decoder of tests/helpers/readers.py (written from the format description).  The
 writers' own byte-level tests are tests/test_ktx2.py, test_dds.py, test_brdf_lut.py and
 test_previews.py; these check what the bake wires in: which data lands in which mip, the manifest
 entries (format and shape of every texture), and the settings.
@@ -17,16 +17,14 @@ import png
 import pytest
 
 import satbake
-from satbake import engine_outputs
-from satbake import projections as proj
-from satbake.cube import CUBE_FACE_NAMES
+from satbake.formats.exr import read_exr_parts
+from satbake.geometry import projections as proj
+from satbake.geometry.cube import CUBE_FACE_NAMES
 from satbake.manifest import read_manifest
+from satbake.pipeline import engine_stage as engine_outputs
 from satbake.settings import Settings
-from satbake.writers import read_exr_parts
-from tests.gl import bakes
-from tests.test_dds import babylon
-from tests.test_ktx2 import ktx_parse, parsed_levels
-from tests.test_previews import read_rgbe
+from tests.helpers import bakes
+from tests.helpers.readers import babylon, ktx_parse, parsed_levels, read_rgbe
 
 TEXTURE_ROLES = {"face", "sat", "chain", "irradiance", "cubemap", "brdf_lut", "preview"}
 
@@ -296,8 +294,8 @@ def test_the_chain_ktx2_is_streamed_while_the_chain_computes(tmp_path, monkeypat
     is left; a failing bake leaves no output at all."""
     import threading
 
-    from satbake import ktx2
-    from tests.conftest import EXAMPLE_PROBE
+    from satbake.formats import ktx2
+    from tests.helpers.paths import EXAMPLE_PROBE
 
     calls: list[tuple[int, str]] = []
     original = ktx2.Ktx2Stream.write_level

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.helpers.paths import ROOT
 
 EXAMPLES = sorted(p for p in (ROOT / "examples").iterdir() if p.name[:2].isdigit())
 

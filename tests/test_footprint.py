@@ -1,4 +1,4 @@
-"""Exact footprints of equirect sources (satbake.resample, native/footprint.hpp).
+"""Exact footprints of equirect sources (satbake.source.resample, native/footprint.hpp).
 
 What is claimed, and the bound each assertion uses:
 
@@ -30,9 +30,11 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from satbake import native
-from satbake import paraboloid as pb
-from satbake import projections as proj
-from satbake.cube import gl_basis
+from satbake.geometry import paraboloid as pb
+from satbake.geometry import projections as proj
+from satbake.geometry.cube import gl_basis
+from satbake.settings import padding_for
+from satbake.source.faces import to_cube, to_dual_paraboloid
 
 resample = native.load("resample")
 FLATNESS = resample.FOOTPRINT_FLATNESS  # native/footprint.hpp kFlatness (1e-3)
@@ -175,16 +177,15 @@ def test_each_texel_is_the_mean_of_the_pixels_over_its_footprint(rotation):
 
 @pytest.mark.parametrize(("rotate", "flip_x"), [(0.0, False), (37.0, True)])
 def test_a_real_probe_through_the_public_api(rotate, flip_x):
-    """satbake.to_dual_paraboloid and cube.from_source on a shared probe with a sharp sun,
+    """satbake.to_dual_paraboloid and faces.to_cube on a shared probe with a sharp sun,
     rotated and mirrored as loading it does: texels against the quadrature in the probe's own
     frame (Probe.world_to_source)."""
-    from satbake import cube as cube_module
-    from satbake.probe import load_probe
-    from tests.conftest import SHARED_PROBES
+    from satbake.source.probe import load_probe
+    from tests.helpers.paths import SHARED_PROBES
 
     probe = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr", rotate=rotate, flip_x=flip_x)
     rot = np.eye(3) if probe.world_to_source is None else probe.world_to_source
-    faces = pb.to_dual_paraboloid(probe, 64, padding=9)
+    faces = to_dual_paraboloid(probe, 64, padding=9)
     assert faces.resampling == "exact-footprints" and faces.supersample == 0
     rng = np.random.default_rng(9)
     sun = np.unravel_index(np.argmax(faces.data[..., 0]), faces.data.shape[:3])
@@ -195,7 +196,7 @@ def test_a_real_probe_through_the_public_api(rotate, flip_x):
         mean, bound = _reference(probe.pixels, rot, _dp_corners(64, 9, face), picks)
         got = faces.data[face, picks[:, 0], picks[:, 1]].astype(np.float64)
         assert np.all(np.abs(got - mean) <= bound), np.max(np.abs(got - mean) - bound)
-    cube = cube_module.from_source(probe, 32)
+    cube = to_cube(probe, 32)
     direct, _ = _cube(probe.pixels, np.ascontiguousarray(rot), 32)
     assert np.array_equal(cube, direct)
 
@@ -223,7 +224,7 @@ def test_each_cube_texel_is_the_mean_of_the_pixels_over_its_footprint():
 
 
 def _face_size(width: int) -> int:
-    """satbake.pipeline.auto_face_size for a width x width / 2 equirect."""
+    """satbake.settings.auto_face_size for a width x width / 2 equirect."""
     return int(min(2048, max(64, 2 ** math.floor(math.log2(4.0 / (2.0 * math.pi / width))))))
 
 
@@ -259,7 +260,7 @@ def test_a_bright_pixel_anywhere_keeps_its_energy(log_height, position, yaw):
     width = 2 * height
     column, row = int(position[0] * width), int(position[1] * height)
     size = _face_size(width)
-    padding = pb.padding_for(3, max(1, size // 8))
+    padding = padding_for(3, max(1, size // 8))
     pixels = np.zeros((height, width, 3), np.float32)
     pixels[row, column] = 1e5
     pixels[..., 1] = 1.0  # green: a constant background, the bright pixel on top of it

@@ -1,7 +1,7 @@
 """Every output byte of the shared probes' bakes against the committed hashes
-(tests/golden_outputs.py says how to regenerate them after a deliberate change).  The hashes
-were written by another run, so this also checks that bakes are reproducible (no write time, no
-random state in any file)."""
+(tests/helpers/golden_outputs.py says how to regenerate them after a deliberate change).  The
+hashes were written by another run, so this also checks that bakes are reproducible (no write
+time, no random state in any file)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from tests import golden_outputs
+from tests.helpers import golden_outputs
 
 
 @pytest.mark.parametrize("case", sorted(golden_outputs.CASES))

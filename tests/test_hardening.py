@@ -20,16 +20,18 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from satbake_cli import main
 
-from satbake import engine_outputs, naming
-from satbake.cache import CHECKSUMS_NAME, file_sha256
 from satbake.config import CACHE_DIRNAME
 from satbake.manifest import read_manifest
-from satbake.pipeline import bake
-from satbake.scene import analyse_scene
+from satbake.pipeline import engine_stage as engine_outputs
+from satbake.pipeline.cache import CHECKSUMS_NAME, file_sha256
+from satbake.pipeline.flow import bake
+from satbake.pipeline.scene import analyse_scene
+from satbake.service import naming
 from satbake.settings import Settings
-from tests.conftest import EXAMPLE_PROBE
+from tests.helpers import faults
+from tests.helpers.paths import EXAMPLE_PROBE
 
-# --- items 2 and 3: output folder names (satbake.naming) -----------------------------------------
+# --- items 2 and 3: output folder names (satbake.service.naming) ----------------------------------
 
 _NAMING_PROPS = settings(
     derandomize=True,
@@ -41,7 +43,7 @@ _NAMING_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--job
 
 
 def _naming_probe(path: Path, value: float) -> Path:
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_image(path, np.full((8, 16, 3), value, np.float32))
@@ -241,7 +243,7 @@ _FAST67 = ["--face-size", "16", "--backend", "cpu"]
 def _probe67(folder: Path, name: str, scale: float = 1.0) -> Path:
     import numpy as np
 
-    from tests.probes import equirect_image, smooth, write_image
+    from tests.helpers.probes import equirect_image, smooth, write_image
 
     folder.mkdir(parents=True, exist_ok=True)
     image = (equirect_image(smooth, 32) * scale).astype(np.float32)
@@ -283,7 +285,7 @@ def _snapshot67(folder: Path) -> dict[str, bytes]:
 
 
 def _wait_half_written67(out: Path, proc: subprocess.Popen[str], count: int = 1) -> None:
-    """Until ``count`` staging folders hold their first EXR (SATBAKE_FAULT_SLOW sleeps there)."""
+    """Until ``count`` staging folders hold their first EXR (the slow fault sleeps there)."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if len(list(out.glob(".*.partial/*.exr.slow"))) >= count:
@@ -310,7 +312,7 @@ def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
     proc = _cli67(
         "bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67,
-        env={"SATBAKE_FAULT_SLOW": "60"},
+        env=faults.env(slow=60),
     )  # fmt: skip
     _wait_half_written67(out, proc, count=int(jobs))
     proc.send_signal(signal.SIGTERM)
@@ -327,7 +329,7 @@ def test_sigkill_mid_bake_staging_is_swept_by_the_next_bake(earlier67, jobs):
     tmp_path, out, before = earlier67
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
     args = ["bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67]
-    proc = _cli67(*args, env={"SATBAKE_FAULT_SLOW": "60"})
+    proc = _cli67(*args, env=faults.env(slow=60))
     _wait_half_written67(out, proc, count=int(jobs))
     proc.kill()  # the workers die with it (PR_SET_PDEATHSIG)
     proc.communicate(timeout=60)
@@ -347,7 +349,7 @@ def test_a_live_concurrent_bakes_staging_is_not_swept(earlier67):
     stale = out / ".gone.x1y2z3.partial"  # a killed bake's leftover: nobody holds its lock
     stale.mkdir()
     (stale / "faces.exr").write_bytes(b"v/1\x01half")
-    live = _cli67("bake", str(late), "-o", str(out), *_FAST67, env={"SATBAKE_FAULT_SLOW": "60"})
+    live = _cli67("bake", str(late), "-o", str(out), *_FAST67, env=faults.env(slow=60))
     try:
         _wait_half_written67(out, live)
         (held,) = [p for p in _staging67(out) if p != stale]
@@ -424,7 +426,7 @@ def test_watch_once_ignores_a_fifo_by_name_and_bakes_the_rest(tmp_path):
     assert (out / "good" / "manifest.json").is_file()
 
 
-# --- issue #14 item 4: cache entries verified by content hash (satbake.cache) --------------------
+# --- issue #14 item 4: cache entries verified by content hash (satbake.pipeline.cache) ------------
 
 
 _CACHE4_SETTINGS = Settings(
@@ -663,14 +665,14 @@ def test_cache4_hashing_a_typical_bake_is_cheap(tmp_path):
     print(f"\nsha256 of 40 MB in 8 files: {elapsed * 1e3:.0f} ms ({40 / elapsed:.0f} MB/s)")
 
 
-# --- issue #14 item 8: scene texture reads confined, non-blocking, size-capped (satbake.scene) ---
+# --- issue #14 item 8: scene texture reads confined, non-blocking, size-capped (satbake.pipeline.sc
 
 _TEX8_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1", "--json"]
 
 
 def _tex8_png(path: Path, g: float, b: float) -> Path:
     """An 8x8 RGB8 metallic-roughness PNG: G (roughness) = g, B (metallic) = b everywhere."""
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     pixels = np.empty((8, 8, 3), np.float32)
     pixels[..., 0], pixels[..., 1], pixels[..., 2] = 1.0, g, b
@@ -696,7 +698,7 @@ def _tex8_huge_png(path: Path, size: int) -> Path:
 def _tex8_scene(folder: Path, uri: str | None = None) -> Path:
     """folder/level.gltf: one metal (roughness 0.5, metallic 1) with a texture beside it
     (G 0.4, B 1: it reads as roughness 0.2, no diffuse); ``uri`` replaces the texture's URI."""
-    from tests.scenes import Mat, build_scene
+    from tests.helpers.scenes import Mat, build_scene
 
     folder.mkdir(parents=True, exist_ok=True)
     texture = _tex8_png(folder.parent / f"{folder.name}-src.png", 0.4, 1.0)
@@ -713,7 +715,7 @@ def _tex8_bake(
 ) -> tuple[subprocess.CompletedProcess[str], float]:
     import time
 
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     tmp.mkdir(parents=True, exist_ok=True)
     probe = write_image(tmp / "sky.exr", np.full((8, 16, 3), 0.5, np.float32))
@@ -751,7 +753,7 @@ def test_tex8_a_texture_beside_the_scene_is_still_read(tmp_path):
     (tmp_path / "scene" / "tex").mkdir()
     _tex8_png(tmp_path / "scene" / "tex" / "mr.png", 0.4, 1.0)
     scene = _tex8_scene(tmp_path / "scene", "tex/mr.png")
-    from satbake.scene import analyse_scene
+    from satbake.pipeline.scene import analyse_scene
 
     needs = analyse_scene(scene)
     assert needs.notes == () and needs.diffuse is False, needs.notes
@@ -782,7 +784,7 @@ def test_tex8_a_symlink_that_escapes_the_folder_is_not_read(tmp_path):
     # a link that stays inside the folder is followed
     scene = _tex8_scene(tmp_path / "inside", "link.png")
     (scene.parent / "link.png").symlink_to(scene.parent / "level_mr0.png")
-    from satbake.scene import analyse_scene
+    from satbake.pipeline.scene import analyse_scene
 
     assert analyse_scene(scene).notes == ()
 
@@ -813,7 +815,7 @@ def test_tex8_the_cap_follows_the_memory_budget_and_bounds_data_uris(tmp_path):
     """#14.8: cap = max_memory / 4 (4G default); a data URI over it is not decoded."""
     import base64
 
-    from satbake.scene import analyse_scene, texture_cap
+    from satbake.pipeline.scene import analyse_scene, texture_cap
 
     assert texture_cap() == texture_cap(None) == 1 << 30
     assert texture_cap(256 << 20) == 64 << 20
@@ -832,7 +834,7 @@ def test_tex8_the_cap_follows_the_memory_budget_and_bounds_data_uris(tmp_path):
 
 def test_tex8_a_buffer_uri_outside_the_folder_is_not_read(tmp_path):
     """#14.8: an image in a buffer view of a buffer whose URI is `../outside.bin` is refused."""
-    from satbake.scene import analyse_scene
+    from satbake.pipeline.scene import analyse_scene
 
     data = _tex8_png(tmp_path / "outside.png", 0.4, 1.0).read_bytes()
     (tmp_path / "outside.bin").write_bytes(data)
@@ -854,7 +856,7 @@ _H9_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", 
 
 
 def _h9_probe(folder: Path) -> Path:
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     return write_image(folder / "sky.exr", np.full((8, 16, 3), 1.0, np.float32))
 
@@ -1011,7 +1013,7 @@ def test_h9_verify_on_a_damaged_chain_file_exits_3_naming_it(tmp_path, capsys, d
     elif damage == "garbage":
         chain.write_bytes(b"\x76\x2f\x31\x01" + bytes(range(256)) * 4)
     else:
-        from satbake.writers import read_exr_parts
+        from satbake.formats.exr import read_exr_parts
 
         front = read_exr_parts(chain)["front"][0].astype(np.float32)
         side = front.shape[0]
@@ -1139,12 +1141,12 @@ def test_h9_watch_on_a_garbled_state_database_exits_3_naming_it(tmp_path, garble
     assert str(state) in line and "damaged state database" in line, line
 
 
-# --- item 1: energy at the poles (satbake.resample: exact footprints) ----------------------------
+# --- item 1: energy at the poles (satbake.source.resample: exact footprints) ----------------------
 
 
 def _e1_probe(path: Path, sun_rows: slice | None, background: float, sun: float) -> Path:
     """The issue's probes: 256 x 128, a 3 x 3 sun in the given rows (or one texel in row 0)."""
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     pixels = np.full((128, 256, 3), background, np.float32)
     if sun_rows is None:
@@ -1155,7 +1157,7 @@ def _e1_probe(path: Path, sun_rows: slice | None, background: float, sun: float)
 
 
 def _e1_source_energy(path: Path) -> np.ndarray:
-    from satbake.probe import load_probe
+    from satbake.source.probe import load_probe
 
     return np.asarray(load_probe(path).mean_radiance()) * 4.0 * math.pi
 
@@ -1187,8 +1189,8 @@ def test_e1_a_sun_at_the_pole_keeps_its_energy_at_default_settings(
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     folder = out / name
-    from satbake import paraboloid as pb
-    from satbake.writers import read_exr_parts
+    from satbake.formats.exr import read_exr_parts
+    from satbake.geometry import paraboloid as pb
 
     manifest = read_manifest(folder)
     assert manifest["resampling"] == "exact-footprints"
@@ -1226,7 +1228,7 @@ def _d10_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess
 
 
 def _d10_probe(path: Path, pixels: np.ndarray) -> Path:
-    from tests.probes import write_image
+    from tests.helpers.probes import write_image
 
     path.parent.mkdir(parents=True, exist_ok=True)
     return write_image(path, np.ascontiguousarray(pixels, np.float32))
@@ -1301,7 +1303,7 @@ def test_d10_recursive_glob_over_out_skips_satbakes_own_files(tmp_path):
 def test_d10_an_alpha_only_exr_is_refused_not_baked_as_grey(tmp_path):
     """#14.10: an EXR with only an ``A`` (or ``Z``) channel: exit 3, one line, nothing in OUT;
     a lone ``Y`` channel is still grey radiance."""
-    from tests.probes import write_multipart
+    from tests.helpers.probes import write_multipart
 
     out = tmp_path / "out"
     for channel in ("A", "Z"):
@@ -1400,8 +1402,9 @@ def test_d10_bake_into_a_running_daemons_out_is_refused(tmp_path):
 
 
 def test_d10_the_bake_side_lock_name_is_the_daemons():
-    """#14.10: ``satbake.staging`` names the daemon's lock without importing the daemon."""
-    from satbake import staging, watchfolder
+    """#14.10: ``satbake.formats.atomic`` names the daemon's lock without importing the daemon."""
+    from satbake.formats import atomic as staging
+    from satbake.service import watch as watchfolder
 
     assert staging.WATCH_LOCK_NAME == watchfolder.LOCK_NAME
 

@@ -7,38 +7,39 @@ from pathlib import Path
 
 import pytest
 
-from satbake import kernels
+from satbake import _kernels as kernels
 
 ROOT = Path(__file__).resolve().parent.parent
+KERNELS = ROOT / "satbake" / "_kernels"  # the real sources, package data beside the loader
 
 
 @pytest.fixture
 def fake_roots(tmp_path, monkeypatch):
-    """A private gl/ and cl/ tree that kernels.root() resolves to (as a wheel's _src would)."""
-    package = tmp_path / "satbake"
+    """A private gl/ and cl/ tree that kernels.root() resolves to (the loader's own folder)."""
+    package = tmp_path / "satbake" / "_kernels"
     for lang in kernels.LANGS:
-        (package / "_src" / lang / "include").mkdir(parents=True)
+        (package / lang / "include").mkdir(parents=True)
     monkeypatch.setattr(kernels, "_PACKAGE_DIR", package)
     kernels.clear_cache()
-    yield package / "_src"
+    yield package
     kernels.clear_cache()
 
 
-def test_root_prefers_packaged_sources_then_checkout(fake_roots, monkeypatch):
+def test_roots_are_the_folders_beside_the_loader(fake_roots, monkeypatch):
     assert kernels.root("gl") == fake_roots / "gl"
-    checkout = fake_roots.parent.parent / "checkout" / "satbake"
-    (checkout.parent / "cl").mkdir(parents=True)
-    monkeypatch.setattr(kernels, "_PACKAGE_DIR", checkout)
-    assert kernels.root("cl") == checkout.parent / "cl"
+    only_cl = fake_roots.parent / "only_cl"
+    (only_cl / "cl").mkdir(parents=True)
+    monkeypatch.setattr(kernels, "_PACKAGE_DIR", only_cl)
+    assert kernels.root("cl") == only_cl / "cl"
     with pytest.raises(kernels.MissingInclude):
         kernels.root("gl")
     with pytest.raises(ValueError):
         kernels.root("metal")
 
 
-def test_real_roots_are_the_checkout_folders():
-    assert kernels.root("gl") == ROOT / "gl"
-    assert kernels.root("cl") == ROOT / "cl"
+def test_real_roots_are_the_package_folders():
+    assert kernels.root("gl") == KERNELS / "gl"
+    assert kernels.root("cl") == KERNELS / "cl"
 
 
 def test_includes_resolve_once_and_defines_follow_version(fake_roots):
@@ -96,8 +97,8 @@ def test_sources_are_cached_and_hash_tracks_edits(fake_roots):
 
 def test_every_kernel_file_opens_with_a_comment():
     """Purpose, bindings, dispatch geometry and precision notes come first in each kernel."""
-    files = [*sorted((ROOT / "gl").glob("*.*")), *sorted((ROOT / "cl").glob("*.*"))]
-    files += sorted((ROOT / "gl" / "include").glob("sat*.glsl"))
+    files = [*sorted((KERNELS / "gl").glob("*.*")), *sorted((KERNELS / "cl").glob("*.*"))]
+    files += sorted((KERNELS / "gl" / "include").glob("sat*.glsl"))
     assert files
     for path in files:
         first = path.read_text().lstrip().splitlines()[0]
@@ -107,7 +108,7 @@ def test_every_kernel_file_opens_with_a_comment():
 def test_no_kernel_source_in_python_strings():
     for path in (ROOT / "satbake").rglob("*.py"):
         text = path.read_text()
-        assert "#version" not in text or path.name == "kernels.py", path
+        assert "#version" not in text or path == KERNELS / "__init__.py", path
         assert "__kernel" not in text, path
 
 

@@ -17,131 +17,18 @@ half (IEEE round to nearest), which is within a relative 2^-11 of the input for 
 
 from __future__ import annotations
 
-import base64
-import json
-import os
-import shutil
 import struct
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from satbake import cube_texels, engine_formats, ktx2, projections
 from satbake.errors import OutputError, SettingsError
-
-ROOT = Path(__file__).resolve().parent.parent
-SIZE = 16
-VARIANTS = [("half", None), ("half", "zstd"), ("float", None), ("float", "zstd")]
-
-
-def _missing(reason: str) -> None:
-    """A missing independent reader fails the test: scripts/setup.sh installs every reader."""
-    pytest.fail(f"{reason}; scripts/setup.sh installs the readers (npm ci in tests/readers)")
-
-
-def cube_chain(rng: np.random.Generator, size: int = SIZE, levels: int | None = None) -> list:
-    """A mip chain of HDR noise spanning 1e-3 .. 1e3 (so half rounding is exercised)."""
-    count = size.bit_length() if levels is None else levels
-    return [
-        np.exp(rng.uniform(-7.0, 7.0, (6, max(1, size >> k), max(1, size >> k), 3))).astype(
-            np.float32
-        )
-        for k in range(count)
-    ]
-
-
-def direction_faces(size: int) -> np.ndarray:
-    """Faces whose texels hold their own centre direction + 2 (positive), GL addressing."""
-    i = np.arange(size) + 0.5
-    x, y = np.meshgrid(i, i)
-    dirs = projections.cube_to_dir(np.arange(6)[:, None, None], x, y, size)
-    return (dirs + 2.0).astype(np.float32)
-
-
-def expected(level: np.ndarray, pixel_type: str) -> np.ndarray:
-    """What a reader must return: RGBA with alpha 1, rounded to half if written as half."""
-    rgba = np.ones((*level.shape[:3], 4), dtype=np.float32)
-    rgba[..., :3] = level
-    return rgba.astype(np.float16).astype(np.float32) if pixel_type == "half" else rgba
-
-
-# --- ktx-parse (three.js) ------------------------------------------------------------------------
-
-_KTX_PARSE_SCRIPT = """
-import { readFileSync } from "node:fs";
-import { pathToFileURL } from "node:url";
-const [ktxParse, zstddec, file] = process.argv.slice(2);
-const { read } = await import(pathToFileURL(ktxParse).href);
-const { ZSTDDecoder } = await import(pathToFileURL(zstddec).href);
-const c = read(new Uint8Array(readFileSync(file)));
-const zstd = new ZSTDDecoder();
-await zstd.init();
-const levels = c.levels.map((l) => {
-  const raw = c.supercompressionScheme === 2
-    ? zstd.decode(l.levelData, l.uncompressedByteLength) : l.levelData;
-  return { uncompressedByteLength: l.uncompressedByteLength,
-           data: Buffer.from(raw.buffer, raw.byteOffset, raw.byteLength).toString("base64") };
-});
-const keyValue = Object.fromEntries(Object.entries(c.keyValue).map(
-  ([k, v]) => [k, typeof v === "string" ? v : Buffer.from(v).toString("latin1")]));
-console.log(JSON.stringify({ ...c, levels, keyValue, globalData: null }));
-"""
-
-
-def _node_modules() -> Path:
-    for candidate in (
-        os.environ.get("SATBAKE_NODE_MODULES"),
-        ROOT / "tests" / "readers" / "node_modules",
-    ):
-        if candidate and Path(candidate).is_dir():
-            return Path(candidate)
-    _missing("no node_modules with the npm readers (set SATBAKE_NODE_MODULES)")
-    raise AssertionError  # unreachable: _missing raises
-
-
-def package_dir(name: str) -> Path:
-    """Folder of an installed npm package (fails without it or without Node.js)."""
-    package = _node_modules() / name
-    if shutil.which("node") is None or not (package / "package.json").is_file():
-        _missing(f"Node.js and the npm package {name} are needed")
-    return package
-
-
-def package_entry(name: str) -> Path:
-    """Absolute path of an installed npm package's entry point (exports "." or main)."""
-    package = package_dir(name)
-    meta = json.loads((package / "package.json").read_text())
-    entry = meta.get("exports", {}).get(".")
-    if isinstance(entry, dict):
-        entry = entry.get("default") or entry.get("import")
-    return package / (entry or meta["main"])
-
-
-def run_node(script: str, args: list[str], tmp_path: Path) -> dict:
-    path = tmp_path / "reader.mjs"
-    path.write_text(script)
-    done = subprocess.run(
-        ["node", str(path), *args], capture_output=True, text=True, timeout=60, check=False
-    )
-    assert done.returncode == 0, done.stderr
-    return json.loads(done.stdout)
-
-
-def ktx_parse(file: Path, tmp_path: Path) -> dict:
-    entries = [str(package_entry("ktx-parse")), str(package_entry("zstddec"))]
-    return run_node(_KTX_PARSE_SCRIPT, [*entries, str(file)], tmp_path)
-
-
-def parsed_levels(container: dict, pixel_type: str) -> list[np.ndarray]:
-    dtype = np.float16 if pixel_type == "half" else np.float32
-    out = []
-    for k, level in enumerate(container["levels"]):
-        size = max(1, container["pixelWidth"] >> k)
-        data = np.frombuffer(base64.b64decode(level["data"]), dtype=dtype)
-        out.append(data.reshape(6, size, size, 4).astype(np.float32))
-    return out
+from satbake.formats import cube_maps as engine_formats
+from satbake.formats import cube_texels, ktx2
+from tests.helpers.cube_chains import SIZE, VARIANTS, cube_chain, direction_faces, expected
+from tests.helpers.paths import ROOT
+from tests.helpers.readers import ktx_parse, parsed_levels
 
 
 @pytest.mark.parametrize(("pixel_type", "scheme"), VARIANTS)

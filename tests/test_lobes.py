@@ -1,4 +1,5 @@
-"""Lobes (satbake.lobes): definitions, analytic integrals, quantiles, Funk-Hecke, stored fits."""
+"""Lobes (satbake.prefilter.lobes): definitions, analytic integrals, quantiles, Funk-Hecke,
+stored fits."""
 
 from __future__ import annotations
 
@@ -7,8 +8,16 @@ import math
 import numpy as np
 import pytest
 
-from satbake import groundtruth as gt
-from satbake.lobes import FIT_GRID, STORED_FITS, Lobe, _FitGrid, _quadrature, fit_mixture, mixture
+from satbake.check import groundtruth as gt
+from satbake.prefilter.lobes import (
+    FIT_GRID,
+    STORED_FITS,
+    Lobe,
+    _FitGrid,
+    _quadrature,
+    fit_mixture,
+    mixture,
+)
 
 
 @pytest.mark.parametrize(
@@ -29,7 +38,7 @@ def test_integral_is_the_quadrature_of_the_weight(kind, r):
 
 
 def test_weight_is_the_ground_truths_weight(rng):
-    """satbake.groundtruth and the lobes must describe the same function (one definition)."""
+    """satbake.check.groundtruth and the lobes must describe the same function (one definition)."""
     c = rng.uniform(-1, 1, 200)
     for lobe in (Lobe("ggx", 0.3), Lobe("phong", 0.5), Lobe("cosine", 1.0)):
         kernel_w = np.array([gt.lobe_weight(lobe.kind_code, lobe.parameter, float(x)) for x in c])
@@ -91,7 +100,8 @@ def test_stored_fits_are_complete_and_normalised():
 
 
 def test_stored_fit_is_reproducible():
-    """The stored table is what fit_mixture gives (regenerate with python -m satbake.lobes)."""
+    """The stored table is what fit_mixture gives (regenerate with
+    python -m satbake.prefilter.lobes)."""
     lobe = Lobe("ggx", 0.4)
     fresh = fit_mixture(lobe)
     stored, l1 = STORED_FITS["ggx"][0.4]
@@ -143,7 +153,7 @@ def test_gauss_legendre_is_numpys_rule(points):
     """Newton's nodes and weights against numpy's eigenvalue-based ``leggauss``: both are
     accurate to a few ulps (weights sum to 2; 1e-13 absolute covers the 400-point weights'
     rounding, measured 2.6e-14)."""
-    from satbake.lobes import gauss_legendre
+    from satbake.prefilter.lobes import gauss_legendre
 
     x, w = gauss_legendre(points)
     want_x, want_w = np.polynomial.legendre.leggauss(points)

@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from satbake import paraboloid as pb
-from tests.conftest import SHARED_PROBES
+from satbake.geometry import paraboloid as pb
+from satbake.source.faces import to_cube, to_dual_paraboloid
+from tests.helpers.paths import SHARED_PROBES
 
 
 def _random_dirs(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -91,7 +92,7 @@ class _Analytic:
 
 def test_white_furnace_constant_source_gives_constant_faces():
     source = _Analytic(lambda d: np.broadcast_to([0.2, 1.0, 7.5], d.shape).copy())
-    faces = pb.to_dual_paraboloid(source, 32)
+    faces = to_dual_paraboloid(source, 32)
     assert np.array_equal(
         faces.data, np.broadcast_to(np.float32([0.2, 1.0, 7.5]), faces.data.shape)
     )
@@ -108,7 +109,7 @@ def test_white_furnace_constant_source_gives_constant_faces():
 )
 def test_resampling_conserves_energy(fn, mean):
     """Texels average the source over their footprint in solid angle: the disc mean is kept."""
-    faces = pb.to_dual_paraboloid(_Analytic(fn), 64)
+    faces = to_dual_paraboloid(_Analytic(fn), 64)
     got = faces.mean_radiance()
     assert np.max(np.abs(got / mean - 1)) < 1e-3, got
 
@@ -116,7 +117,7 @@ def test_resampling_conserves_energy(fn, mean):
 def test_padding_holds_real_directions_not_clamped_values():
     """A source bright only near -Y shows up in the front face's padding corners."""
     source = _Analytic(lambda d: np.repeat(np.where(d[..., 1:2] < -0.5, 1.0, 0.0), 3, -1))
-    faces = pb.to_dual_paraboloid(source, 32, padding=20)
+    faces = to_dual_paraboloid(source, 32, padding=20)
     c = pb.coordinates(32, 20)
     s, t = np.meshgrid(c, c)
     y = pb.face_to_dir(pb.FRONT, s, t)[..., 1]
@@ -128,7 +129,7 @@ def test_padding_holds_real_directions_not_clamped_values():
 
 def _cube_probe(rotate: float, flip_x: bool):
     """A cube-cross probe with sharp, high-range content: a 1e4 patch on a tiled pattern."""
-    from tests.probes import in_memory_probe
+    from tests.helpers.probes import in_memory_probe
 
     rng = np.random.default_rng(11)
     faces = rng.uniform(0.05, 2.0, (6, 24, 24, 3))
@@ -138,20 +139,20 @@ def _cube_probe(rotate: float, flip_x: bool):
 
 @pytest.mark.parametrize(("rotate", "flip_x"), [(0.0, False), (37.0, True)])
 def test_compiled_resampling_equals_the_numpy_path(monkeypatch, rotate, flip_x):
-    """For cube sources satbake.resample does the numpy path's float64 arithmetic per
+    """For cube sources satbake.source.resample does the numpy path's float64 arithmetic per
     sub-sample, fused; both round to float32 at the end, so they may differ by one float32 ulp
     per texel (2^-23 relative, bounded here by 2^-22 for the float64 summation-order difference
     before rounding).  (Equirect sources are resampled by exact footprints, which the numpy path
     does not do: tests/test_footprint.py checks them against a float64 quadrature.)"""
-    from satbake import cube, resample
+    from satbake.source import resample
 
     probe = _cube_probe(rotate, flip_x)
     assert resample.supports(probe) and not resample.exact(probe)
-    fast_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
-    fast_cube = cube.from_source(probe, 32)
+    fast_faces = to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
+    fast_cube = to_cube(probe, 32)
     monkeypatch.setattr(resample, "supports", lambda source: False)
-    slow_faces = pb.to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
-    slow_cube = cube.from_source(probe, 32)
+    slow_faces = to_dual_paraboloid(probe, 64, padding=9, supersample=3).data
+    slow_cube = to_cube(probe, 32)
     for fast, slow in ((fast_faces, slow_faces), (fast_cube, slow_cube)):
         assert fast.shape == slow.shape and fast.dtype == slow.dtype == np.float32
         rel = np.abs(fast.astype(np.float64) - slow) / np.maximum(np.abs(slow), 1e-30)
@@ -176,8 +177,8 @@ def test_resampling_plans_replay_bit_identically(monkeypatch, source):
     """A recorded plan replays the same sub-samples in the same order: the faces and the cube of
     a second probe of the same geometry are bit-identical to resampling it directly; another
     rotation is another geometry (its own plan, equal to its direct resampling too)."""
-    from satbake import cube, resample
-    from satbake.probe import load_probe
+    from satbake.source import resample
+    from satbake.source.probe import load_probe
 
     def probes(rotate):
         if source == "equirect":
@@ -188,9 +189,7 @@ def test_resampling_plans_replay_bit_identically(monkeypatch, source):
         return _cube_probe(rotate, False), _cube_probe(rotate + 90.0, False)
 
     def resampled(probe):
-        return pb.to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, cube.from_source(
-            probe, 32
-        )
+        return to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, to_cube(probe, 32)
 
     for rotate in (0.0, 37.0):
         first, second = probes(rotate)
@@ -211,8 +210,8 @@ def test_a_plan_serves_sources_of_every_size(monkeypatch, source):
     """Plans hold face fractions, not pixels: a plan recorded on one source replays on a source
     of another size (same projection and sub-samples) bit-identically to resampling it directly,
     and no second plan is recorded."""
-    from satbake import cube, resample
-    from satbake.probe import load_probe
+    from satbake.source import resample
+    from satbake.source.probe import load_probe
 
     if source == "equirect":
         big = load_probe(SHARED_PROBES / "bpy_world_sunrise.exr")  # 1024 x 512
@@ -223,7 +222,7 @@ def test_a_plan_serves_sources_of_every_size(monkeypatch, source):
     assert big.pixels.shape != small.pixels.shape
 
     def resampled(probe):
-        return pb.to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, cube.from_source(
+        return to_dual_paraboloid(probe, 64, padding=3, supersample=3).data, to_cube(
             probe, 32, max_sub=2
         )
 
@@ -242,17 +241,17 @@ def test_a_plan_serves_sources_of_every_size(monkeypatch, source):
 
 def test_resampling_plans_stay_within_their_budget(monkeypatch):
     """Least recently used plans go first; a plan over half the budget is not kept."""
-    from satbake import cube, resample
-    from satbake.probe import load_probe
+    from satbake.source import resample
+    from satbake.source.probe import load_probe
 
     path = SHARED_PROBES / "pmndrs_warehouse.exr"
     monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
     resample.clear_plans()
-    cube.from_source(load_probe(path), 32)
+    to_cube(load_probe(path), 32)
     (one,) = [resample._plan_bytes(p) for p in resample._plans.values()]
     monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 2 * one + 1)
     for rotate in (10.0, 20.0, 30.0):  # three geometries of one plan size: the last two stay
-        cube.from_source(load_probe(path, rotate=rotate), 32)
+        to_cube(load_probe(path, rotate=rotate), 32)
     kept = sum(resample._plan_bytes(p) for p in resample._plans.values())
     assert len(resample._plans) == 2 and kept <= resample.PLAN_CACHE_BYTES
     assert [key[1] for key in resample._plans] == [  # ("cube-footprints", rotation, size)
@@ -260,30 +259,34 @@ def test_resampling_plans_stay_within_their_budget(monkeypatch):
     ]
     monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 2 * one - 1)  # over half of it
     resample.clear_plans()
-    cube.from_source(load_probe(path), 32)
+    to_cube(load_probe(path), 32)
     assert not resample._plans
 
 
 @pytest.mark.parametrize(
-    ("source", "kernel"), [("equirect", "_cube_footprints"), ("cross-h", "_cube_kernel")]
+    ("source", "kernel"), [("equirect", "cube_footprints"), ("cross-h", "cube")]
 )
 def test_an_interrupted_resampling_keeps_no_plan(monkeypatch, source, kernel):
     """A plan is stored only once its kernel has recorded all of it."""
-    from satbake import cube, resample
-    from satbake.probe import load_probe
+    from satbake.source import resample
+    from satbake.source.probe import load_probe
 
     monkeypatch.setattr(resample, "PLAN_CACHE_BYTES", 64 << 20)
     resample.clear_plans()
 
-    def interrupted(*args):
-        raise KeyboardInterrupt
+    run = resample._run
 
-    monkeypatch.setattr(resample, kernel, interrupted)
+    def interrupted(name, *args):
+        if name == kernel:
+            raise KeyboardInterrupt
+        run(name, *args)
+
+    monkeypatch.setattr(resample, "_run", interrupted)
     probe = (
         load_probe(SHARED_PROBES / "pmndrs_warehouse.exr")
         if source == "equirect"
         else _cube_probe(0.0, False)
     )
     with pytest.raises(KeyboardInterrupt):
-        cube.from_source(probe, 16)
+        to_cube(probe, 16)
     assert not resample._plans

@@ -1,10 +1,11 @@
 """Previews: lat-long sampling, .hdr/.exr/.png files read back by readers other than OpenImageIO.
 
 Readers: EXR through the OpenEXR bindings, PNG through pypng, Radiance ``.hdr`` through the
-RGBE decoder below (written from the format description: header, ``-Y H +X W``, adaptive RLE
-scanlines; value = mantissa 2^(exponent - 136)).  RGBE keeps 8 mantissa bits shared by the three
-channels: an encoder that truncates (Ward's ``float2rgbe``) loses less than one unit 2^(e - 8)
-with 2^(e - 1) <= max(r, g, b), so the decoded value lies in (L - 2^-7 max, L].
+RGBE decoder of ``tests/helpers/readers.py`` (written from the format description: header,
+``-Y H +X W``, adaptive RLE scanlines; value = mantissa 2^(exponent - 136)).  RGBE keeps 8
+mantissa bits shared by the three channels: an encoder that truncates (Ward's ``float2rgbe``)
+loses less than one unit 2^(e - 8) with 2^(e - 1) <= max(r, g, b), so the decoded value lies in
+(L - 2^-7 max, L].
 """
 
 from __future__ import annotations
@@ -14,47 +15,11 @@ import OpenEXR
 import png
 import pytest
 
-from satbake import previews, projections
 from satbake.errors import OutputError
-from tests.test_ktx2 import direction_faces
-
-
-def read_rgbe(path) -> np.ndarray:
-    """Decode a Radiance RGBE file (new-style RLE or flat scanlines) to float64 ``[H, W, 3]``."""
-    data = path.read_bytes()
-    header_end = data.index(b"\n\n") + 2
-    assert data.startswith((b"#?RADIANCE", b"#?RGBE"))
-    assert b"FORMAT=32-bit_rle_rgbe" in data[:header_end]
-    line_end = data.index(b"\n", header_end)
-    y_sign, height, x_sign, width = data[header_end:line_end].split()
-    assert (y_sign, x_sign) == (b"-Y", b"+X")  # top row first, left to right
-    height, width = int(height), int(width)
-    pos = line_end + 1
-    pixels = np.zeros((height, width, 4), dtype=np.uint8)
-    for row in range(height):
-        if data[pos : pos + 2] == b"\x02\x02" and 8 <= width < 32768:
-            assert int.from_bytes(data[pos + 2 : pos + 4], "big") == width
-            pos += 4
-            for channel in range(4):
-                col = 0
-                while col < width:
-                    count = data[pos]
-                    if count > 128:  # a run of count - 128 copies of the next byte
-                        pixels[row, col : col + count - 128, channel] = data[pos + 1]
-                        col, pos = col + count - 128, pos + 2
-                    else:  # count literal bytes
-                        pixels[row, col : col + count, channel] = list(
-                            data[pos + 1 : pos + 1 + count]
-                        )
-                        col, pos = col + count, pos + 1 + count
-        else:
-            flat = np.frombuffer(data, np.uint8, 4 * width, pos).reshape(width, 4)
-            pixels[row] = flat
-            pos += 4 * width
-    assert pos == len(data)
-    exponent = pixels[..., 3].astype(np.float64)
-    scale = np.where(exponent > 0, np.exp2(exponent - 136.0), 0.0)
-    return pixels[..., :3] * scale[..., None]
+from satbake.formats import previews
+from satbake.geometry import projections
+from tests.helpers.cube_chains import direction_faces
+from tests.helpers.readers import read_rgbe
 
 
 def identity(dirs: np.ndarray) -> np.ndarray:
@@ -62,7 +27,7 @@ def identity(dirs: np.ndarray) -> np.ndarray:
 
 
 def test_latlong_pixel_centres_follow_the_conventions():
-    """Written out from conventions.md section 2, not through satbake.projections."""
+    """Written out from conventions.md section 2, not through satbake.geometry.projections."""
     height = 8
     image = previews.latlong(identity, height)
     assert image.shape == (8, 16, 3) and image.dtype == np.float32

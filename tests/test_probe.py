@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satbake import probe as probe_module
-from satbake import projections as proj
 from satbake.errors import ProbeError, SettingsError
-from satbake.probe import PROJECTIONS, inspect_probe, load_probe
-from tests.conftest import SHARED_PROBES
-from tests.probes import (
+from satbake.geometry import projections as proj
+from satbake.source import probe as probe_module
+from satbake.source.probe import PROJECTIONS, inspect_probe, load_probe
+from tests.helpers.paths import SHARED_PROBES
+from tests.helpers.probes import (
     cube_faces,
     equirect_image,
     in_memory_probe,
@@ -40,7 +40,7 @@ AUTO = {"equirect", "cross-h", "cross-v", "strip-h", "strip-v", "faces"}  # dete
 @pytest.fixture(autouse=True)
 def _quiet_colour_assumption(caplog):
     """load_probe warns when it assumes a colour space; most synthetic files carry none."""
-    caplog.set_level("ERROR", logger="satbake.probe")
+    caplog.set_level("ERROR", logger="satbake.source.probe")
 
 
 def _load(path: Path | str, projection: str, **options) -> probe_module.Probe:
@@ -396,7 +396,7 @@ def test_input_colorspace_overrides_and_working_space(tmp_path):
 
 def test_assumed_colour_space_is_logged(tmp_path, caplog):
     """A float TIFF says nothing about colour (an EXR without chromaticities does: Rec.709)."""
-    caplog.set_level("WARNING", logger="satbake.probe")
+    caplog.set_level("WARNING", logger="satbake.source.probe")
     probe = load_probe(write_image(tmp_path / "plain.tif", equirect_image(smooth, 16)))
     assert "assuming 'Linear Rec.709 (sRGB)'" in caplog.text
     assert probe.colour_source == "assumed"

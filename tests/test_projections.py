@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satbake import projections as proj
-from tests.probes import cube_faces, random_dirs
+from satbake.geometry import projections as proj
+from tests.helpers.probes import cube_faces, random_dirs
 
 ROUND_TRIP = 1e-12  # float64 with a few transcendental functions: ~1e-15, far inside this
 
@@ -277,9 +277,9 @@ def test_layout_face_size_rejects_misfits():
 
 @pytest.mark.parametrize("size", [1, 2, 5, 16, 33])
 def test_cached_texel_directions_are_cube_to_dir_at_the_centres(size):
-    """satbake.cube.texel_directions (compiled) is cube_to_dir at every texel centre, bit for
-    bit, unit length, and read-only."""
-    from satbake import cube
+    """satbake.geometry.cube.texel_directions (compiled) is cube_to_dir at every texel centre,
+    bit for bit, unit length, and read-only."""
+    from satbake.geometry import cube
 
     dirs = cube.texel_directions(size)
     assert np.array_equal(dirs, cube.cube_directions(size, 1)[:, :, :, 0])

@@ -15,10 +15,10 @@ import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from satbake import paraboloid as pb
-from satbake import projections as proj
-from satbake import sat
-from satbake.backends import cpu_fast
+from satbake.geometry import paraboloid as pb
+from satbake.geometry import projections as proj
+from satbake.sat import tables as sat
+from satbake.sat.backends import cpu_fast
 
 PROPS = settings(
     derandomize=True,
@@ -170,8 +170,7 @@ def test_cube_round_trip_and_edge_continuity(d, size):
 @PROPS
 @given(unit_vectors())
 def test_equirect_round_trip(d):
-    if math.hypot(d[0], d[2]) < 1e-9:
-        return  # the poles have no azimuth
+    assume(math.hypot(d[0], d[2]) >= 1e-9)  # the poles have no azimuth
     x, y = proj.dir_to_equirect(d, 64, 32)
     assert np.abs(proj.equirect_to_dir(x, y, 64, 32) - d).max() < 1e-12
 
@@ -240,7 +239,7 @@ def test_constant_images_filter_to_the_constant(value, size, encoding, data):
 
 
 @FEW
-@given(images(), st.sampled_from(cpu_fast.ENCODINGS), st.data())
+@given(images(), st.sampled_from(cpu_fast.FAST_ENCODINGS), st.data())
 def test_compiled_cpu_path_builds_the_reference_tables(image, encoding, data):
     """Bit-identical for wrap; float32 tables within the float error bound of the reference."""
     order, width = kernel_for(data.draw, image.shape[0])

@@ -2,13 +2,14 @@
 
 Every test renders with moderngl on EGL (Mesa llvmpipe in CI) using the bake's shipped
 ``satbake_ibl.glsl`` and its textures uploaded as docs/runtime-shader.md says
-(``tests/gl/render.py``), and compares every pixel with a CPU evaluation at the float32 inputs
+(``tests/helpers/render.py``), and compares every pixel with a CPU evaluation at the float32 inputs
 the shader used (a second render target holds them):
 
-* ``satbake_specular`` (SAT tables) and ``satbake_diffuse`` against ``satbake.runtime``'s float64
-  evaluation of the same definition from the same tables: within the per-pixel float32 bound of
-  ``runtime.Evaluation.bound`` (derived in docs/runtime-shader.md, "Tolerances");
-* ``satbake_chain_specular`` (the KTX2 cube chain) against ``satbake.groundtruth`` (the brute
+* ``satbake_specular`` (SAT tables) and ``satbake_diffuse`` against the float64 evaluation of the
+  same definition from the same tables (``tests/helpers/runtime_eval.py``, parameters from
+  ``satbake.runtime.spec``): within the per-pixel float32 bound of ``runtime.Evaluation.bound``
+  (derived in docs/runtime-shader.md, "Tolerances");
+* ``satbake_chain_specular`` (the KTX2 cube chain) against ``satbake.check.groundtruth`` (the brute
   force float64 prefilter of the source probe, what ``satbake verify`` uses) at the pixels'
   directions, within the chain's measured error plus the interpolation of its texels.
 
@@ -23,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satbake import groundtruth as gt
-from satbake import projections as proj
-from satbake import runtime
-from satbake.lobes import Lobe
+from satbake.check import groundtruth as gt
+from satbake.formats.exr import read_exr_parts
+from satbake.geometry import projections as proj
 from satbake.manifest import read_manifest
-from satbake.writers import read_exr_parts
-from tests.gl import bakes, render
+from satbake.prefilter.lobes import Lobe
+from tests.helpers import bakes, render
+from tests.helpers import runtime_eval as runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "artifacts"
@@ -199,7 +200,7 @@ def test_chain_matches_ground_truth(sunrise):
     spec = runtime.runtime_spec(manifest)
     assert spec.chain is not None
     levels, _ = render.chain_levels(folder)
-    from satbake.pipeline import load
+    from satbake.pipeline.flow import load
     from satbake.settings import Settings
 
     settings = Settings.from_mapping(

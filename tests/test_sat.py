@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from satbake import sat
-from tests import images
+from satbake.sat import tables as sat
+from tests.helpers import images
 
 
 def _table(image: np.ndarray, order: int, encoding: str, max_width: int) -> sat.SatTable:

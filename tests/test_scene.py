@@ -13,15 +13,16 @@ from collections import Counter
 from typing import Any
 
 import pytest
-from satbake_cli import exitcodes, main
+from satbake_cli import main
 
-from satbake import scene
+from satbake.errors import ExitCode
 from satbake.manifest import read_manifest
-from satbake.pipeline import bake
-from satbake.scene import SceneError, analyse_scene, levels_needed, plan
+from satbake.pipeline import scene
+from satbake.pipeline.flow import bake
+from satbake.pipeline.scene import SceneError, analyse_scene, levels_needed, plan
 from satbake.settings import Settings
-from tests.conftest import EXAMPLE_PROBE
-from tests.scenes import Mat, build_scene, mr_texture, quantised
+from tests.helpers.paths import EXAMPLE_PROBE
+from tests.helpers.scenes import Mat, build_scene, mr_texture, quantised
 
 GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -131,7 +132,7 @@ def test_bad_scene_file_is_bad_input(tmp_path):
     bad.write_bytes(b"glTF\x02\x00\x00\x00garbage")
     with pytest.raises(SceneError) as info:
         analyse_scene(bad)
-    assert info.value.exit_code == exitcodes.BAD_INPUT and "broken.glb" in str(info.value)
+    assert info.value.exit_code == ExitCode.BAD_INPUT and "broken.glb" in str(info.value)
     with pytest.raises(SceneError):
         analyse_scene(tmp_path / "missing.gltf")
 
@@ -193,7 +194,7 @@ def test_no_diffuse_flag_combines_with_a_scene(tmp_path):
 @pytest.fixture
 def builds(monkeypatch):
     """Counts the CPU backend's table builds in this process."""
-    from satbake.backends.cpu import CPUBackend
+    from satbake.sat.backends.cpu import CPUBackend
 
     count = {"build": 0}
     real = CPUBackend.build
@@ -262,7 +263,7 @@ def test_cli_scene_bake_records_the_decision(tmp_path, capsys):
     )
     elapsed = time.perf_counter() - start
     summary = json.loads(capsys.readouterr().out)
-    assert code == exitcodes.OK, summary
+    assert code == ExitCode.OK, summary
     assert summary["scene"]["roughness"] == [[0.3, 0.3]]
     assert summary["scene"]["diffuse"] is False
     manifest = read_manifest(tmp_path / "o" / "courtyard")

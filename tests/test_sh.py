@@ -1,4 +1,4 @@
-"""Spherical harmonics with reflection symmetry (satbake.sh) against the plain kernels.
+"""Spherical harmonics with reflection symmetry (satbake.prefilter.sh) against the plain kernels.
 
 Both sides are float64 sums of ``(lmax + 1)^2`` terms; they differ only in summation order, so
 each comparison allows ``64 eps x sum_k |c_k Y_k|`` (the standard bound for reordered float
@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satbake import cube, sh
-from satbake import paraboloid as pb
+from satbake.geometry import cube
+from satbake.geometry import paraboloid as pb
+from satbake.prefilter import sh
 
 EPS = np.finfo(np.float64).eps
 

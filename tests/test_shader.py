@@ -18,10 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from satbake import kernels, runtime, shader
+from satbake import _kernels as kernels
 from satbake.errors import SettingsError
 from satbake.manifest import read_manifest
-from tests.gl import bakes, render
+from satbake.runtime import shader
+from satbake.settings import SHADER_LANGUAGES
+from tests.helpers import bakes, render
+from tests.helpers import runtime_eval as runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 U32 = 2.0**-24
@@ -57,7 +60,7 @@ def test_emitted_shaders_compile_and_cross_compile(tmp_path, name):
         "satbake_example.frag.hlsl",
     } <= names
     for entry in entries:
-        assert entry["role"] == "shader" and entry["language"] in shader.LANGUAGES
+        assert entry["role"] == "shader" and entry["language"] in SHADER_LANGUAGES
         assert (tmp_path / entry["path"]).is_file()
     hlsl = (tmp_path / "satbake_ibl_entry.frag.hlsl").read_text()
     msl = (tmp_path / "satbake_ibl_entry.frag.msl").read_text()
@@ -75,7 +78,7 @@ def test_glslang_rejects_a_broken_shader(tmp_path):
     from satbake.errors import OutputError
 
     _require("glslangValidator")
-    bad = (render.HERE / "broken.frag").read_text()
+    bad = (render.GL_HARNESS / "broken.frag").read_text()
     with pytest.raises(OutputError, match="glslangValidator"):
         shader.compile_glsl(bad, "frag", "opengl", tmp_path, "bad")
 
@@ -118,8 +121,8 @@ def test_defines_are_the_manifests_values():
             assert m - (m >> 63 << 64) == entry["offset_q"][c]
             assert steps[index] == entry["step_log2"][c]
     mixture = spec.levels[-1]
-    from satbake.lobes import Lobe
-    from satbake.lobes import mixture as fit
+    from satbake.prefilter.lobes import Lobe
+    from satbake.prefilter.lobes import mixture as fit
 
     fitted = fit(Lobe("ggx", mixture.roughness))
     assert [c.width for c in mixture.components] == [c.width for c in fitted.components]
@@ -130,9 +133,9 @@ def test_defines_are_the_manifests_values():
 
 
 def test_the_shaders_widths_are_the_bakes():
-    """GLSL's rational width mapping (sat_width.glsl) against satbake.chain.component_geometry
-    and blend_widths, the functions the bake filters with, at 512 face radii (0 .. the seam
-    band's edge) for every component of every level.
+    """GLSL's rational width mapping (sat_width.glsl) against
+    satbake.prefilter.chain.component_geometry and blend_widths, the functions the bake filters
+    with, at 512 face radii (0 .. the seam band's edge) for every component of every level.
 
     Tolerances: T and the shift within 16 ulp of the float64 values (a few float32 operations,
     no trigonometry); the blended width w0 + frac (continuous, so a w0 that rounds across an
@@ -161,7 +164,7 @@ def test_the_shaders_widths_are_the_bakes():
 
 
 def test_kernels_resolve_the_runtime_includes():
-    """The flattened runtime is one file: every include resolved once by satbake.kernels."""
+    """The flattened runtime is one file: every include resolved once by satbake._kernels."""
     text = kernels.source("gl", "runtime/satbake_ibl.glsl")
     for name in ("satbake_face_st", "sb_add128", "satbake_blend_width"):
         assert text.count(f" {name}(") >= 1

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from satbake.check.verify import format_report, verify
+from satbake.formats.exr import read_exr_parts
 from satbake.manifest import entries, read_manifest
-from satbake.pipeline import bake
-from satbake.verify import format_report, verify
-from satbake.writers import read_exr_parts
-from tests.test_chain import sky_probe
+from satbake.pipeline.flow import bake
+from tests.helpers.array_probes import sky_probe
 
 SETTINGS = {"face_size": 64, "levels": 3, "backend": "cpu", "exr_compression": "none"}
 

@@ -3,9 +3,9 @@
 Real processes (``python -m satbake_cli watch``), real files, small probes (32 x 16, faces of 16),
 explicit deadlines everywhere (``_wait``), and each test prints its figures: files in, files
 baked, failures quarantined, duplicates, partial outputs.  The settle logic itself is tested in
-process with an injected clock (no sleeping).  Faults are injected through the ``SATBAKE_FAULT_*``
-hooks of :mod:`satbake.batch` (ENOSPC, a slow bake); a real full disk (a 1 MiB tmpfs) is tested
-where this machine lets the tests mount one.
+process with an injected clock (no sleeping).  Faults (ENOSPC, a slow bake) are injected through
+the worker hook of :mod:`satbake.service.batch` (``tests/helpers/faults.py``); a real full disk (a
+1 MiB tmpfs) is tested where this machine lets the tests mount one.
 """
 
 from __future__ import annotations
@@ -32,9 +32,10 @@ import pytest
 
 from satbake.errors import SettingsError
 from satbake.manifest import read_manifest
+from satbake.service.watch import STATE_NAME, WatchBusy, Watcher, WatchOptions, sanitise
 from satbake.settings import Settings
-from satbake.watchfolder import STATE_NAME, WatchBusy, Watcher, WatchOptions, sanitise
-from tests.conftest import ROOT
+from tests.helpers import faults
+from tests.helpers.paths import ROOT
 
 SETTLE = "0.3"
 BASE_ARGS = [
@@ -281,7 +282,14 @@ def _watcher(inbox: Path, out: Path, clock: FakeClock, **options: Any) -> Watche
         events.append({"event": event, **fields})
 
     opts = WatchOptions(
-        **{"settle": 2.0, "poll": True, "poll_interval": 0.0, "jobs": 0, "once": True, **options}
+        **{
+            "settle": 2.0,
+            "poll": True,
+            "poll_interval": 0.0,
+            "inline": True,
+            "once": True,
+            **options,
+        }
     )
     settings = Settings(face_size=16, backend="cpu", outputs=("faces", "sat"))
     watcher = Watcher(inbox, out, settings, opts, log=log, clock=clock, wall_clock=clock.wall)
@@ -364,7 +372,7 @@ def test_names_are_sanitised_and_nothing_is_written_outside_out(tmp_path):
         clock.now += 5
         watcher.step()
     watcher.close()
-    # satbake.naming's policy, one folder directly inside OUT each; taken in name order.
+    # satbake.service.naming's policy, one folder directly inside OUT each; taken in name order.
     expected = ["rf", "a_b_c__d_", "ünï_cødé", "failed-2", "sky", "sky-2", "sub_sky"]
     assert _outputs(out) == sorted(expected)
     assert all(p.resolve().is_relative_to(out.resolve()) for p in out.rglob("*"))
@@ -487,8 +495,9 @@ def test_an_old_bad_file_is_quarantined_at_once_and_a_future_mtime_waits_one_win
 
 
 def test_output_folders_follow_the_naming_policy_and_stay_the_same_after_a_restart(tmp_path):
-    """satbake.naming for the daemon: one distinct folder directly inside OUT per input, whatever
-    the sanitiser drops, never the daemon's own folders (case-folded); persisted across restarts."""
+    """satbake.service.naming for the daemon: one distinct folder directly inside OUT per input,
+    whatever the sanitiser drops, never the daemon's own folders (case-folded); persisted across
+    restarts."""
     inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
     names = [
         "sky.exr",
@@ -517,7 +526,7 @@ def test_output_folders_follow_the_naming_policy_and_stay_the_same_after_a_resta
         watcher.step()
     dests = {e["name"]: Path(e["dest"]) for e in _events(watcher, "baked")}
     assert sorted(dests) == sorted(names)
-    from satbake.naming import key
+    from satbake.service.naming import key
 
     def check(folders: list[Path]) -> None:
         assert len({key(f.name) for f in folders}) == len(folders), folders
@@ -574,12 +583,12 @@ def test_output_folders_follow_the_naming_policy_and_stay_the_same_after_a_resta
 
 
 def test_the_daemon_records_what_a_scene_or_flag_skipped(tmp_path):
-    from satbake.scene import explicit_needs
+    from satbake.pipeline.scene import explicit_needs
 
     inbox, out, clock = tmp_path / "in", tmp_path / "out", FakeClock()
     _exr(inbox / "sky.exr", 1.0)
     settings = Settings(face_size=16, backend="cpu", outputs=("faces", "sh"))
-    options = WatchOptions(settle=1.0, poll=True, poll_interval=0.0, jobs=0, once=True)
+    options = WatchOptions(settle=1.0, poll=True, poll_interval=0.0, inline=True, once=True)
     watcher = Watcher(
         inbox,
         out,
@@ -621,9 +630,7 @@ def test_kill9_mid_bake_then_restart_rebakes_with_no_partial_output(tmp_path):
     inbox.mkdir()
     for i in range(3):
         _exr(inbox / f"p{i}.exr", 1.0 + i)
-    with daemon(
-        inbox, out, "--poll", "--poll-interval", "0.1", env={"SATBAKE_FAULT_SLOW": "30"}
-    ) as d:
+    with daemon(inbox, out, "--poll", "--poll-interval", "0.1", env=faults.env(slow=30)) as d:
         marker = _wait(lambda: list(out.glob(".*.partial/*.slow")), 30, "a half-written bake")
         half = marker[0].parent
         os.kill(d.proc.pid, signal.SIGKILL)  # the daemon only: its workers must die with it
@@ -771,7 +778,7 @@ def _assert_never_corrupt(out: Path, stop: threading.Event, seen: list[str]) -> 
 
 
 def test_disk_full_injected_enospc_no_corrupt_output_and_retried_later(tmp_path):
-    """SATBAKE_FAULT_ENOSPC: the first 3 EXR writes fail as ENOSPC after writing garbage."""
+    """The ENOSPC fault: the first 3 EXR writes fail as ENOSPC after writing garbage."""
     inbox, out = tmp_path / "in", tmp_path / "out"
     inbox.mkdir()
     counter = tmp_path / "enospc"
@@ -786,7 +793,7 @@ def test_disk_full_injected_enospc_no_corrupt_output_and_retried_later(tmp_path)
         "0.1",
         "--retry-delay",
         "0.2",
-        env={"SATBAKE_FAULT_ENOSPC": str(counter)},
+        env=faults.env(enospc=counter),
     ) as d:
         checker.start()
         for i in range(2):
@@ -891,7 +898,7 @@ def test_sigterm_abandons_a_running_bake_cleanly_within_10_s(tmp_path):
     inbox, out = tmp_path / "in", tmp_path / "out"
     inbox.mkdir()
     _exr(inbox / "slow.exr", 1.0)
-    with daemon(inbox, out, "--poll", "--grace", "1", env={"SATBAKE_FAULT_SLOW": "60"}) as d:
+    with daemon(inbox, out, "--poll", "--grace", "1", env=faults.env(slow=60)) as d:
         _wait(lambda: list(out.glob(".*.partial/*.slow")), 30, "the bake to be half written")
         code, seconds = d.stop(signal.SIGTERM, timeout=10)
         assert code == 0 and seconds < 10
@@ -907,7 +914,7 @@ def test_sigint_lets_the_running_bake_finish(tmp_path):
     inbox, out = tmp_path / "in", tmp_path / "out"
     inbox.mkdir()
     _exr(inbox / "finish.exr", 1.0)
-    with daemon(inbox, out, "--poll", "--grace", "8", env={"SATBAKE_FAULT_SLOW": "1"}) as d:
+    with daemon(inbox, out, "--poll", "--grace", "8", env=faults.env(slow=1)) as d:
         _wait(lambda: list(out.glob(".*.partial/*.slow")), 30, "the bake to be half written")
         code, seconds = d.stop(signal.SIGINT, timeout=10)
         assert code == 0 and d.events("baked") and not d.events("abandoned")

@@ -7,8 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from satbake import writers
 from satbake.errors import OutputError
+from satbake.formats import atomic
+from satbake.formats import exr as writers
 
 
 def test_multipart_exr_round_trips_floats_limbs_and_attributes(tmp_path, rng):
@@ -48,7 +49,7 @@ def test_written_exr_is_readable_by_openimageio(tmp_path, rng):
 
 def test_staged_directory_appears_only_when_complete(tmp_path):
     dest = tmp_path / "out" / "probe"
-    with writers.staged_directory(dest) as staging:
+    with atomic.staged_directory(dest) as staging:
         (staging / "a.txt").write_text("x")
         assert not dest.exists(), "nothing visible under the final name while writing"
     assert (dest / "a.txt").read_text() == "x"
@@ -57,14 +58,14 @@ def test_staged_directory_appears_only_when_complete(tmp_path):
 
 def test_staged_directory_failure_leaves_nothing_and_keeps_the_old_result(tmp_path):
     dest = tmp_path / "new" / "probe"
-    with pytest.raises(RuntimeError), writers.staged_directory(dest) as staging:
+    with pytest.raises(RuntimeError), atomic.staged_directory(dest) as staging:
         (staging / "half.exr").write_text("partial")
         raise RuntimeError("disk full")
     assert not (tmp_path / "new").exists(), "a folder the failed bake created is removed"
     old = tmp_path / "old"
-    with writers.staged_directory(old) as staging:
+    with atomic.staged_directory(old) as staging:
         (staging / "v").write_text("1")
-    with pytest.raises(RuntimeError), writers.staged_directory(old) as staging:
+    with pytest.raises(RuntimeError), atomic.staged_directory(old) as staging:
         (staging / "v").write_text("2")
         raise RuntimeError("boom")
     assert (old / "v").read_text() == "1"
@@ -74,4 +75,4 @@ def test_staged_directory_failure_leaves_nothing_and_keeps_the_old_result(tmp_pa
 def test_write_json_reports_the_file_on_failure(tmp_path):
     missing = tmp_path / "no-such-folder" / "m.json"
     with pytest.raises(OutputError, match=r"m\.json"):
-        writers.write_json(missing, {"a": 1})
+        atomic.write_json(missing, {"a": 1})

@@ -5,7 +5,11 @@ Subcommands: ``bake`` (probes -> output folders), ``watch`` (the watched-folder 
 ``doctor`` (versions and backends on this machine),
 ``shader`` (the runtime shader of a bake).  Errors a user can cause print one line
 ``satbake: error: <file>: <problem>`` on stderr and exit non-zero
-(see :mod:`satbake_cli.exitcodes`).
+(:class:`satbake.errors.ExitCode`).
+
+Importing this package, and building the parser, never imports numpy: :func:`entry` sets
+``NUMPY_MADVISE_HUGEPAGE`` before numpy loads, and ``satbake --help`` stays fast.  So each
+subcommand module imports the parts of the library that load numpy inside its ``run``.
 """
 
 from __future__ import annotations
@@ -16,20 +20,24 @@ import logging
 import os
 import signal
 import sys
-from collections.abc import Sequence
-from typing import Any, NoReturn
+from collections.abc import Callable, Sequence
+from types import FrameType
+from typing import NoReturn
 
-from satbake_cli import exitcodes
+from satbake._version import __version__
+from satbake.errors import EXIT_CODES_HELP, ExitCode, SatbakeError
+from satbake.service.logs import configure_logging, text_handler
+from satbake_cli import bake, doctor, info, shader, verify, watch
+
+# What signal.signal returns: the previous handler, SIG_DFL / SIG_IGN, or None.
+_SignalHandler = Callable[[int, FrameType | None], object] | int | None
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from satbake import __version__
-    from satbake_cli import bake, doctor, info, shader, verify, watch
-
     parser = argparse.ArgumentParser(
         prog="satbake",
         description="HDR image-based-lighting pre-filter with offset summed-area tables.",
-        epilog=exitcodes.HELP,
+        epilog=EXIT_CODES_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"satbake {__version__}")
@@ -37,38 +45,6 @@ def build_parser() -> argparse.ArgumentParser:
     for module in (bake, watch, info, doctor, verify, shader):
         module.register(sub)
     return parser
-
-
-class _LowerLevelFormatter(logging.Formatter):
-    def format(self, record: logging.LogRecord) -> str:
-        record.levelname = record.levelname.lower()
-        return super().format(record)
-
-
-class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever ``sys.stderr`` is at the time (tests swap it between calls)."""
-
-    @property
-    def stream(self) -> object:
-        return sys.stderr
-
-    @stream.setter
-    def stream(self, value: object) -> None:
-        pass
-
-
-def _configure_logging(quiet: bool) -> None:
-    """Library warnings (e.g. an assumed colour space) as ``satbake: warning: ...`` on stderr."""
-    logger = logging.getLogger("satbake")
-    logger.handlers.clear()
-    handler = _StderrHandler()
-    handler.setFormatter(_LowerLevelFormatter("satbake: %(levelname)s: %(message)s"))
-    logger.addHandler(handler)
-    logger.setLevel(logging.ERROR if quiet else logging.WARNING)
-    logger.propagate = False
-    # What a GPU-API backend compiles at run time, on a terminal (satbake.backends.device).
-    shown = not quiet and sys.stderr.isatty()
-    logging.getLogger("satbake.compile").setLevel(logging.INFO if shown else logging.NOTSET)
 
 
 def entry() -> NoReturn:
@@ -80,8 +56,8 @@ def entry() -> NoReturn:
     OpenColorIO, numpy and the compiled kernels: about 0.1 s here) would only add to a cold
     bake's wall time.  With worker processes it exits normally, so multiprocessing's own
     clean-up runs.  numpy's transparent-huge-page requests are off in this process unless
-    ``NUMPY_MADVISE_HUGEPAGE`` is set (:data:`satbake.batch.HUGEPAGE_VARIABLE`; numpy reads it
-    when it is first imported, which building the command line does not do).
+    ``NUMPY_MADVISE_HUGEPAGE`` is set (:data:`satbake.service.batch.HUGEPAGE_VARIABLE`; numpy
+    reads it when it is first imported, which building the command line does not do).
     """
     os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
     code = main()
@@ -96,14 +72,19 @@ def entry() -> NoReturn:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (never raises for user errors)."""
-    from satbake.errors import SatbakeError
-
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits 2 on usage errors, 0 on --help
         return int(exc.code or 0)
-    _configure_logging(quiet=getattr(args, "quiet", False))
+    # Library warnings (e.g. an assumed colour space) as `satbake: warning: ...` on stderr, and
+    # what a GPU-API backend compiles at run time on a terminal.
+    quiet = getattr(args, "quiet", False)
+    configure_logging(
+        logging.ERROR if quiet else logging.WARNING,
+        text_handler(),
+        show_compiles=not quiet and sys.stderr.isatty(),
+    )
     previous = _interrupt_on_sigterm()
     try:
         code: int = args.run(args)
@@ -113,17 +94,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return exc.exit_code
     except KeyboardInterrupt:
         print("satbake: interrupted", file=sys.stderr)
-        return exitcodes.INTERRUPTED
+        return ExitCode.INTERRUPTED
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _sigterm(signum: int, frame: object) -> None:
+def _sigterm(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
-def _interrupt_on_sigterm() -> Any:
+def _interrupt_on_sigterm() -> _SignalHandler:
     """SIGTERM raises KeyboardInterrupt, as SIGINT does: staging is removed, workers are stopped
     and the exit code is 130 (``satbake watch`` installs its own handler).  Returns the previous
     handler, or None where signals cannot be set (not the main thread)."""

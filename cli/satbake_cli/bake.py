@@ -9,34 +9,67 @@ A failing probe never stops the others; each failure is reported on stderr (and 
 summary).  Exit code: 0 all baked, 3 every probe was bad input, 6 some failed, 4/5 as named.
 """
 
+# Building the parser (every command, ``--version`` included) needs only satbake.settings.  What
+# running a bake needs (the config loader, the batch and the cluster, scenes) is imported by the
+# functions that use it: at the top it would add about 0.1 s to every command's start-up.
+
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from satbake_cli import exitcodes
+from satbake.errors import EXIT_CODES_HELP, ExitCode, SettingsError
+from satbake.settings import (
+    BACKEND_NAMES,
+    BRDF_LUT_VARIANTS,
+    CHAIN_LOBES,
+    CHAIN_METHODS,
+    DIFFUSE_METHODS,
+    ENCODINGS,
+    EXR_COMPRESSIONS,
+    PIXEL_TYPES,
+    PREVIEW_FORMATS,
+    PROJECTIONS,
+    QUALITIES,
+    Settings,
+)
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+    from satbake.config import Config
+    from satbake.pipeline.scene import SceneNeeds
+    from satbake.service.batch import BakeResult
+
+Item = TypeVar("Item", int, float)
 
 
-def _csv_ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(x) for x in text.split(",") if x)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, not {text!r}"
-        ) from None
+def _comma_separated(
+    convert: Callable[[str], Item], error: str
+) -> Callable[[str], tuple[Item, ...]]:
+    """An argparse type: ``1,2,,3`` -> ``(1, 2, 3)``; ``error`` (with ``{!r}`` for the text) when
+    an item does not convert."""
+
+    def parse(text: str) -> tuple[Item, ...]:
+        try:
+            return tuple(convert(x) for x in text.split(",") if x)
+        except ValueError:
+            raise argparse.ArgumentTypeError(error.format(text)) from None
+
+    return parse
 
 
-def _csv_floats(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(x) for x in text.split(",") if x)
-    except ValueError:
-        message = f"expected comma-separated numbers, not {text!r}"
-        raise argparse.ArgumentTypeError(message) from None
+_csv_ints = _comma_separated(int, "expected comma-separated integers, not {!r}")
+_csv_floats = _comma_separated(float, "expected comma-separated numbers, not {!r}")
+_roughness = _comma_separated(float, "expected roughness values like 0,0.5,1: {!r}")
 
 
 def _csv(text: str) -> tuple[str, ...]:
@@ -44,31 +77,16 @@ def _csv(text: str) -> tuple[str, ...]:
 
 
 def _bytes(text: str) -> int:
-    units = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+    from satbake.config import parse_size  # lazy: start-up (see the top)
+
     try:
-        if text[-1].lower() in units:
-            return int(float(text[:-1]) * units[text[-1].lower()])
-        return int(text)
-    except (ValueError, IndexError):
-        raise argparse.ArgumentTypeError(f"expected a size like 512M or 4G, not {text!r}") from None
+        return parse_size(text)
+    except SettingsError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def add_settings_arguments(p: argparse.ArgumentParser) -> None:
     """Flags that map one-to-one onto :class:`satbake.settings.Settings` fields."""
-    from satbake.settings import (
-        BACKEND_NAMES,
-        BRDF_LUT_VARIANTS,
-        CHAIN_LOBES,
-        CHAIN_METHODS,
-        DIFFUSE_METHODS,
-        ENCODINGS,
-        EXR_COMPRESSIONS,
-        PIXEL_TYPES,
-        PREVIEW_FORMATS,
-        PROJECTIONS,
-        QUALITIES,
-    )
-
     read = p.add_argument_group("reading the probe")
     read.add_argument("--projection", choices=("auto", *PROJECTIONS), help="source projection")
     read.add_argument("--layer", help="EXR part name or channel prefix to read")
@@ -177,10 +195,6 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
 
 def given_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The Settings fields given as flags (those left out keep the lower layers' values)."""
-    import dataclasses
-
-    from satbake.settings import Settings
-
     names = {f.name for f in dataclasses.fields(Settings)}
     return {k: v for k, v in vars(args).items() if k in names and v is not None}
 
@@ -199,10 +213,14 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def config_from_args(args: argparse.Namespace, **cli_options: Any) -> Any:
-    """The merged :class:`satbake.config.Config`: defaults < file < environment < flags."""
-    from satbake.config import load_config
+def config_from_args(args: argparse.Namespace, **cli_options: object) -> Config:
+    """The merged :class:`satbake.config.Config`: defaults < file < environment < flags
+    (``cli_options``: the :class:`~satbake.config.PipelineOptions` flags, None when not given;
+    ``--no-cache`` is ``cache=False``)."""
+    from satbake.config import load_config  # lazy: start-up (see the top)
 
+    if getattr(args, "no_cache", False):
+        cli_options["cache"] = False
     options = {k: v for k, v in cli_options.items() if v is not None}
     return load_config(
         getattr(args, "config", None),
@@ -212,18 +230,13 @@ def config_from_args(args: argparse.Namespace, **cli_options: Any) -> Any:
     )
 
 
-def settings_from_args(args: argparse.Namespace) -> Any:
-    """Settings from the config file, the environment and the flags that were given."""
-    return config_from_args(args).settings
-
-
-def register(sub: Any) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "bake",
         help="bake probes into faces, SATs and a manifest",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=exitcodes.HELP,
+        epilog=EXIT_CODES_HELP,
     )
     p.add_argument(
         "probes", nargs="+", metavar="PROBE", help="probe files, folders or globs ('**' recurses)"
@@ -237,18 +250,8 @@ def register(sub: Any) -> None:
     p.set_defaults(run=run)
 
 
-def _roughness(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(x) for x in text.split(",") if x)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected roughness values like 0,0.5,1: {text!r}"
-        ) from None
-
-
 def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     """Work selection and execution: jobs, cache, scene skipping (docs/pipeline.md)."""
-
     run_group = p.add_argument_group("running")
     run_group.add_argument(
         "-j", "--jobs", type=int, metavar="N", help="parallel bakes (default: one per CPU)"
@@ -270,11 +273,7 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_skip_arguments(p: argparse.ArgumentParser) -> None:
-    """``--scene``, ``--no-diffuse`` and ``--roughness`` (satbake.scene)."""
-    import dataclasses
-
-    from satbake.settings import Settings
-
+    """``--scene``, ``--no-diffuse`` and ``--roughness`` (satbake.pipeline.scene)."""
     skip = p.add_argument_group("skipping work a scene does not need")
     skip.add_argument(
         "--scene", type=Path, metavar="FILE", help=".gltf/.glb: bake only what its materials use"
@@ -290,19 +289,11 @@ def add_skip_arguments(p: argparse.ArgumentParser) -> None:
         )
 
 
-def _destinations(probes: list[Path], out: Path) -> list[Path]:
-    """OUT/<name> per probe (satbake.naming: safe, unique, deterministic)."""
-    from satbake.batch import destinations
-
-    return destinations(probes, out)
-
-
-def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> Any:
-    """The :class:`satbake.scene.SceneNeeds` of ``--scene`` and ``--no-diffuse`` (or None).
-
-    Scene textures are read within ``max_memory`` (``satbake.scene.texture_cap``).
+def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> SceneNeeds | None:
+    """The :class:`satbake.pipeline.scene.SceneNeeds` of ``--scene`` and ``--no-diffuse`` (or
+    None).  Scene textures are read within ``max_memory`` (``satbake.pipeline.scene.texture_cap``).
     """
-    from satbake.scene import analyse_scene, explicit_needs
+    from satbake.pipeline.scene import analyse_scene, explicit_needs  # lazy: start-up
 
     scene = getattr(args, "scene", None)
     needs = analyse_scene(scene, max_memory=max_memory) if scene else None
@@ -313,8 +304,11 @@ def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> 
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake import batch, naming
+    # lazy: start-up (see the top of this module)
     from satbake.config import CACHE_DIRNAME
+    from satbake.formats.atomic import check_not_watched
+    from satbake.service import batch, naming
+    from satbake.service.cluster import bake_cluster
 
     config = config_from_args(
         args, jobs=args.jobs, cache_dir=args.cache_dir, cluster=getattr(args, "cluster", None)
@@ -324,12 +318,10 @@ def run(args: argparse.Namespace) -> int:
     if needs is not None and not args.quiet:
         for note in needs.notes:  # a texture not read and why, a material library...
             print(f"satbake: note: {args.scene}: {note}", file=sys.stderr)
-    from satbake.staging import check_not_watched
-
     check_not_watched(args.out)  # exit 7: never replace a running daemon's results
     probes, unmatched = batch.expand_inputs(args.probes)
     cache_dir = None
-    if options.cache and not args.no_cache:
+    if options.cache:
         cache_dir = Path(options.cache_dir) if options.cache_dir else args.out / CACHE_DIRNAME
     probes, own = batch.outside_outputs(probes, args.out, cache_dir)
     if not args.quiet:
@@ -337,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"satbake: note: {probe}: skipped, inside OUT or its cache", file=sys.stderr)
     progress = _Progress(len(probes), enabled=not args.quiet and sys.stderr.isatty())
 
-    def report(result: Any) -> None:
+    def report(result: BakeResult) -> None:
         progress.advance()
         if not result.ok:
             print(f"satbake: error: {result.error}", file=sys.stderr)
@@ -358,23 +350,23 @@ def run(args: argparse.Namespace) -> int:
         for probe, why in renamed.items():
             print(f"satbake: note: {probe}: output folder renamed ({why})", file=sys.stderr)
     start = time.perf_counter()
-    cluster: dict[str, Any] = {}
-    common: dict[str, Any] = dict(
-        cache_dir=cache_dir,
-        force=args.force,
-        needs=needs,
-        on_result=report,
-        log_level=logging.ERROR if args.quiet else logging.WARNING,
+    cluster: dict[str, int] = {}
+    bake_batch = (
+        partial(bake_cluster, address=options.cluster, info=cluster)
+        if options.cluster
+        else partial(batch.bake_many, jobs=options.jobs)
     )
     try:
-        if options.cluster:
-            from satbake.cluster import bake_cluster
-
-            results = bake_cluster(
-                probes, args.out, settings, address=options.cluster, info=cluster, **common
-            )
-        else:
-            results = batch.bake_many(probes, args.out, settings, jobs=options.jobs, **common)
+        results = bake_batch(
+            probes,
+            args.out,
+            settings,
+            cache_dir=cache_dir,
+            force=args.force,
+            needs=needs,
+            on_result=report,
+            log_level=logging.ERROR if args.quiet else logging.WARNING,
+        )
     finally:
         progress.stop()
     entries = [
@@ -384,14 +376,14 @@ def run(args: argparse.Namespace) -> int:
         {
             "probe": p,
             "ok": False,
-            "exit_code": exitcodes.BAD_INPUT,
+            "exit_code": ExitCode.BAD_INPUT,
             "error": f"{p}: no probe file matches",
             "error_kind": "NoMatch",
         }
         for p in unmatched
     ]
     codes = [e["exit_code"] for e in entries]
-    code = _overall(codes) if codes else exitcodes.BAD_INPUT
+    code = batch.overall_exit_code(codes) if codes else ExitCode.BAD_INPUT
     if args.json:
         outcomes = [r.outcome for r in results if r.ok]
         summary = {
@@ -414,33 +406,21 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def _overall(codes: list[int]) -> int:
-    failed = [c for c in codes if c != exitcodes.OK]
-    if not failed:
-        return exitcodes.OK
-    if len(failed) < len(codes):
-        return exitcodes.PARTIAL
-    return failed[0] if len(set(failed)) == 1 else exitcodes.PARTIAL
-
-
 class _Progress:
     """A rich progress bar on a terminal; silent otherwise."""
 
     def __init__(self, total: int, enabled: bool) -> None:
-        self._bar: Any = None
+        self._bar: Progress | None = None
+        self._task: TaskID | None = None
         if enabled:
-            from rich.progress import Progress
+            from rich.progress import Progress  # only on a terminal: rich takes 0.1 s to load
 
             self._bar = Progress(transient=True)
             self._task = self._bar.add_task("baking", total=total)
             self._bar.start()
 
-    def start(self, probe: Path) -> None:
-        if self._bar is not None:
-            self._bar.update(self._task, description=f"baking {probe.name}")
-
     def advance(self) -> None:
-        if self._bar is not None:
+        if self._bar is not None and self._task is not None:
             self._bar.advance(self._task)
 
     def stop(self) -> None:

@@ -9,12 +9,13 @@ import platform
 import sys
 from typing import Any
 
-from satbake_cli import exitcodes
+from satbake._version import __version__
+from satbake.errors import ExitCode, SatbakeError
 
 LIBRARIES = ("numpy", "OpenImageIO", "PyOpenColorIO", "OpenEXR", "moderngl", "pyopencl")
 
 
-def register(sub: Any) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("doctor", help="check libraries and backends", description=__doc__)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(run=run)
@@ -31,7 +32,7 @@ def _version(name: str) -> str:
 def _kernels() -> dict[str, Any]:
     """The compiled CPU kernels: the ISA level and compiler of the build, and whether they load
     on this CPU."""
-    try:
+    try:  # imported here: a broken install (no compiled kernels) is what doctor reports
         from satbake import native
         from satbake.native import build_info
 
@@ -47,8 +48,7 @@ def _kernels() -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake import __version__, backends
-    from satbake.errors import SatbakeError
+    from satbake.sat import backends  # loads numpy (see satbake_cli)
 
     rows = backends.status()
     auto: dict[str, Any]
@@ -87,4 +87,4 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {row.name:<4} {'ok  ' if row.available else 'NO  '} {state}")
         why = "; ".join(auto["passed_over"])
         print(f"  auto -> {auto['name'] or 'none'}" + (f" (passed over: {why})" if why else ""))
-    return exitcodes.OK if any(r.available for r in rows) else exitcodes.NO_BACKEND
+    return ExitCode.OK if any(r.available for r in rows) else ExitCode.NO_BACKEND

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
 
-from satbake_cli import exitcodes
+from satbake.errors import ExitCode
 
 
-def register(sub: Any) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("info", help="describe a probe file", description=__doc__)
     p.add_argument("probe", help="probe file")
     p.add_argument("--projection", default="auto", help="projection (default: detect)")
@@ -19,7 +18,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake.probe import inspect_probe
+    from satbake.source.probe import inspect_probe  # loads numpy (see satbake_cli)
 
     info = inspect_probe(args.probe, args.projection, layer=args.layer)
     if args.json:
@@ -28,4 +27,4 @@ def run(args: argparse.Namespace) -> int:
         width = max(len(k) for k in info)
         for key, value in info.items():
             print(f"{key:<{width}}  {value}")
-    return exitcodes.OK
+    return ExitCode.OK

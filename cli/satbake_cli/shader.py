@@ -13,22 +13,22 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
-from satbake_cli import exitcodes
+from satbake.errors import EXIT_CODES_HELP, ExitCode, SettingsError
+from satbake.manifest import read_manifest
 
 
 def _languages(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
-def register(sub: Any) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "shader",
         help="emit the runtime shader (GLSL, HLSL, MSL) for a bake",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=exitcodes.HELP,
+        epilog=EXIT_CODES_HELP,
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     p.add_argument(
@@ -45,9 +45,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake.errors import SettingsError
-    from satbake.manifest import read_manifest
-    from satbake.shader import emit
+    from satbake.runtime.shader import emit  # loads numpy (see satbake_cli)
 
     manifest = None
     if args.manifest is not None:
@@ -62,4 +60,4 @@ def run(args: argparse.Namespace) -> int:
     else:
         for entry in entries:
             print(f"{args.out / entry['path']} ({entry['language']}, {entry['stage']})")
-    return exitcodes.OK
+    return ExitCode.OK

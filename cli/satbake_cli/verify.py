@@ -3,7 +3,7 @@
 Re-reads the source probe named in ``OUT_DIR/manifest.json`` (with the bake's reading settings),
 evaluates a seeded random sample of texels of every chain level and irradiance output by float64
 brute force over the source's texels, and prints per output the mean, p99 and max relative
-error and the energy ratio (``satbake.verify``).  ``--json`` prints the report as JSON.
+error and the energy ratio (``satbake.check.verify``).  ``--json`` prints the report as JSON.
 ``--fail-above X`` exits 1 when any check's mean relative error exceeds X (a fraction).
 A source whose sha256 differs from the manifest's is refused with exit 3 (the figures would
 compare the outputs with another image), unless ``--allow-changed-source``.
@@ -14,18 +14,17 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
 
-from satbake_cli import exitcodes
+from satbake.errors import EXIT_CODES_HELP, ExitCode, ProbeError, SettingsError
 
 
-def register(sub: Any) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "verify",
         help="check a bake's outputs against brute force over the source probe",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=exitcodes.HELP,
+        epilog=EXIT_CODES_HELP,
     )
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR", help="a bake's output folder")
     p.add_argument(
@@ -49,8 +48,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake.errors import ProbeError, SettingsError
-    from satbake.verify import format_report, verify
+    from satbake.check.verify import format_report, verify  # loads numpy (see satbake_cli)
 
     if args.samples < 1:
         raise SettingsError(f"--samples must be >= 1, not {args.samples}")
@@ -63,5 +61,5 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_report(report))
     if args.fail_above is not None and any(c["mean"] > args.fail_above for c in report["checks"]):
-        return exitcodes.INTERNAL
-    return exitcodes.OK
+        return ExitCode.INTERNAL
+    return ExitCode.OK

@@ -19,20 +19,25 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
-from satbake_cli import exitcodes
+from satbake.errors import EXIT_CODES_HELP
+from satbake.service.logs import EventLog, configure_logging
+from satbake_cli.bake import (
+    add_config_arguments,
+    add_settings_arguments,
+    add_skip_arguments,
+    config_from_args,
+    needs_from_args,
+)
 
 
-def register(sub: Any) -> None:
-    from satbake_cli.bake import add_config_arguments, add_settings_arguments, add_skip_arguments
-
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "watch",
         help="watched-folder daemon: bake what is dropped into a folder",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=exitcodes.HELP,
+        epilog=EXIT_CODES_HELP,
     )
     p.add_argument("inbox", type=Path, metavar="INBOX", help="folder to watch (recursively)")
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder (not in INBOX)")
@@ -73,8 +78,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from satbake.watchfolder import EventLog, Watcher, WatchOptions
-    from satbake_cli.bake import config_from_args, needs_from_args
+    from satbake.service.watch import Watcher, WatchOptions  # loads numpy (see satbake_cli)
 
     config = config_from_args(
         args,
@@ -88,26 +92,11 @@ def run(args: argparse.Namespace) -> int:
         quarantine_after=args.quarantine_after,
         cache_dir=None if args.cache_dir is None else str(args.cache_dir),
     )
-    o = config.options
-    options = WatchOptions(
-        settle=o.settle,
-        poll=o.poll,
-        poll_interval=o.poll_interval,
-        jobs=o.jobs or 1,
-        once=args.once,
-        close_write=args.close_write,
-        retry_delay=o.retry_delay,
-        max_attempts=o.max_attempts,
-        grace=o.grace,
-        quarantine_after=o.quarantine_after,
-        cache=o.cache and not args.no_cache,
-        cache_dir=o.cache_dir,
+    options = WatchOptions.from_pipeline(
+        config.options, once=args.once, close_write=args.close_write
     )
     log = EventLog(sys.stderr, args.log_level)
-    library = logging.getLogger("satbake")
-    library.handlers[:] = [log.handler()]
-    library.setLevel(logging.WARNING)
-    library.propagate = False
+    configure_logging(logging.WARNING, log.handler(), show_compiles=sys.stderr.isatty())
     needs = needs_from_args(args, config.settings.max_memory)
     watcher = Watcher(args.inbox, args.out, config.settings, options, needs=needs, log=log)
     stops = {"count": 0}

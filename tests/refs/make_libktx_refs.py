@@ -27,8 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path[:0] = [str(ROOT)]
 
-from satbake import engine_formats, ktx2  # noqa: E402
-from tests.test_ktx2 import SIZE, VARIANTS, cube_chain, expected  # noqa: E402
+from satbake.formats import cube_maps as engine_formats  # noqa: E402
+from satbake.formats import ktx2  # noqa: E402
+from tests.helpers.cube_chains import SIZE, VARIANTS, cube_chain, expected  # noqa: E402
 
 SEED = 20261213  # the rng fixture of tests/conftest.py
 ZSTD_COMPLAINT = "ERROR: DFD bytes/plane must be 0 for a supercompressed texture."

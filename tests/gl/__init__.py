@@ -1,1 +1,0 @@
-"""Test-only GL harness shaders and helpers for the runtime-shader tests."""
