@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # bench/gpu_check.sh: the GPU check of the gl and cl backends on a fresh NVIDIA machine (H100):
-# device listing, bench/sat_throughput.py at 1024/2048/4096, and tests/test_backends.py, all
+# device listing, bench/sat_throughput.py at 1024/2048/4096, and tests/sat/test_backends.py, all
 # written to $OUT (at most 8 files).  Budget: under 5 minutes; each step has its own timeout.
 #
 # 1. Prepare, once, on a machine with network access, in the repository root:
@@ -113,8 +113,8 @@ log "bench exit $? (tail below)"
 tail -5 "$OUT/bench.txt" | tee -a "$LOG" >&2
 
 # -- 3. reproducibility tests -------------------------------------------------------------------------
-log "pytest tests/test_backends.py"
-timeout 150 "$PY" -m pytest tests/test_backends.py -q -p no:cacheprovider \
+log "pytest tests/sat/test_backends.py"
+timeout 150 "$PY" -m pytest tests/sat/test_backends.py -q -p no:cacheprovider \
   --junitxml="$OUT/junit.xml" > "$OUT/pytest.txt" 2>&1
 rc=$?
 tail -15 "$OUT/pytest.txt" | tee -a "$LOG" >&2

@@ -165,7 +165,7 @@ def test_cli_reads_the_config_of_the_working_directory(tmp_path, monkeypatch, ca
 
 def test_light_names_repeat_their_owners():
     """satbake.settings / satbake.config name, without importing numpy or the compiled kernels
-    (tests/test_batch.py), things their heavier users define: each must match."""
+    (tests/service/test_batch.py), things their heavier users define: each must match."""
     from satbake import config, settings
     from satbake.pipeline import cache
     from satbake.sat import backends

@@ -10,9 +10,10 @@ from tests.helpers.paths import shared_probes
 
 # Measured worst case 1.34e-4 (bpy_world_sunrise at 256-texel faces), rounded up to one
 # significant digit.  The error is deterministic (the golden hashes pin every face texel), so only
-# a change of the resampling moves it.  The guaranteed bound (tests/test_footprint.py: AREA_BOUND,
-# 2.7e-3, per texel plus the share of the energy within one rim texel of the horizon, 0.5-14% for
-# these probes) is looser than the 0.5% requirement itself, so this pins the measured level.
+# a change of the resampling moves it.  The guaranteed bound (tests/source/test_footprint.py:
+# AREA_BOUND, 2.7e-3, per texel plus the share of the energy within one rim texel of the horizon,
+# 0.5-14% for these probes) is looser than the 0.5% requirement itself, so this pins the measured
+# level.
 ENERGY_TOLERANCE = 2e-4
 
 

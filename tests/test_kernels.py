@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import pytest
 
 from satbake import _kernels as kernels
+from tests.helpers.paths import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 KERNELS = ROOT / "satbake" / "_kernels"  # the real sources, package data beside the loader
 
 

@@ -1,7 +1,7 @@
 """The test suite's own layout rules (issue #15), checked on the source of every tests/ module.
 
-* no module under tests/ imports a test module (``tests.test_*``): what tests share lives in
-  ``tests/helpers/``;
+* no module under tests/ imports a test module (``tests.test_*``, ``tests.<stage>.test_*``): what
+  tests share lives in ``tests/helpers/``;
 * a hypothesis test (``@given``) rejects uninteresting inputs with ``assume``, never with an
   early ``return`` (which hypothesis counts as a passing example, hiding how few are tested).
 """
@@ -36,9 +36,9 @@ def _imported_modules(tree: ast.Module) -> list[tuple[int, str]]:
 
 
 def _is_test_module(dotted: str) -> bool:
-    """``tests.test_x`` or anything inside it."""
+    """``tests.test_x``, ``tests.<stage>.test_x`` or anything inside them."""
     parts = dotted.split(".")
-    return len(parts) > 1 and parts[0] == "tests" and parts[1].startswith("test_")
+    return parts[0] == "tests" and any(part.startswith("test_") for part in parts[1:])
 
 
 def _is_given(decorator: ast.expr) -> bool:

@@ -22,7 +22,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -32,6 +32,7 @@ from satbake.errors import OutputBusy, OutputError
 __all__ = [
     "STAGING_SUFFIX",
     "AtomicFile",
+    "atomic_path",
     "atomic_write",
     "check_not_watched",
     "new_staging",
@@ -178,7 +179,12 @@ class AtomicFile:
         """The open temporary file, for writers that need a real file (seek, tell)."""
         return self._file
 
-    def write(self, data: bytes) -> None:
+    @property
+    def temporary(self) -> Path:
+        """The temporary file's path (renamed to :attr:`path` by :meth:`commit`)."""
+        return self._tmp
+
+    def write(self, data: bytes | memoryview) -> None:
         try:
             self._file.write(data)
         except OSError as exc:
@@ -213,10 +219,33 @@ class AtomicFile:
             self.abort()
 
 
-def atomic_write(path: str | os.PathLike[str], data: bytes | str) -> None:
-    """Publish ``data`` at ``path`` whole (:class:`AtomicFile`)."""
+def atomic_write(
+    path: str | os.PathLike[str], data: bytes | str | Sequence[bytes | memoryview]
+) -> None:
+    """Publish ``data`` (text, bytes, or chunks written in order) at ``path`` whole
+    (:class:`AtomicFile`)."""
     with AtomicFile(path) as file:
-        file.write(data.encode() if isinstance(data, str) else data)
+        if isinstance(data, str):
+            file.write(data.encode())
+        elif isinstance(data, bytes):
+            file.write(data)
+        else:
+            for chunk in data:
+                file.write(chunk)
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """A hidden temporary path beside ``path`` for a library that writes files by name
+    (OpenImageIO); renamed over ``path`` when the block succeeds, removed on any error."""
+    file = AtomicFile(path)
+    file.file.close()
+    try:
+        yield file.temporary
+    except BaseException:
+        file.abort()
+        raise
+    file.commit()
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -4,15 +4,12 @@ beside the destination, renamed into place, so a reader never sees a partial fil
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
-from pathlib import Path
+from collections.abc import Sequence
 
 import numpy as np
 
 from satbake import native
-from satbake.errors import OutputError, SettingsError
+from satbake.errors import SettingsError
 from satbake.settings import PIXEL_TYPES
 
 HALF_MAX = 65504.0  # largest finite IEEE half
@@ -76,31 +73,3 @@ def check_pixel_type(pixel_type: str) -> None:
     """Raise SettingsError unless ``pixel_type`` is "half" or "float"."""
     if pixel_type not in PIXEL_TYPES:
         raise SettingsError(f"pixel type {pixel_type!r}: choose one of {', '.join(PIXEL_TYPES)}")
-
-
-@contextmanager
-def atomic_output(path: str | Path) -> Iterator[Path]:
-    """Yield a hidden temporary path beside ``path``; on success it is renamed to ``path``.
-
-    On any error the temporary file is removed and ``path`` is left as it was.  An OSError while
-    renaming is raised as OutputError naming ``path``.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from exc
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_bytes_atomic(path: str | Path, data: bytes | Sequence[bytes | memoryview]) -> None:
-    """Write ``data`` (bytes, or chunks written in order) to ``path`` through a temporary name
-    (OutputError naming the file)."""
-    with atomic_output(path) as tmp, open(tmp, "wb") as out:
-        if isinstance(data, bytes):
-            out.write(data)
-        else:
-            out.writelines(data)

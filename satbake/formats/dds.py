@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from satbake.formats.cube_texels import check_cube_levels, rgba_texels, write_bytes_atomic
+from satbake.formats.atomic import atomic_write
+from satbake.formats.cube_texels import check_cube_levels, rgba_texels
 
 MAGIC = b"DDS "
 DXGI_FORMAT_R32G32B32A32_FLOAT = 2
@@ -85,4 +86,4 @@ def encode_dds(levels: Sequence[np.ndarray], pixel_type: str = "half") -> bytes:
 
 def write_dds(path: str | Path, levels: Sequence[np.ndarray], pixel_type: str = "half") -> None:
     """Write a DDS cube map: levels ``[6, S_k, S_k, 3]`` (GL face order), atomically."""
-    write_bytes_atomic(path, encode_dds(levels, pixel_type))
+    atomic_write(path, encode_dds(levels, pixel_type))

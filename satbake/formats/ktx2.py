@@ -27,7 +27,6 @@ independent readers (``docs/engine-formats.md``).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import struct
 from collections.abc import Sequence
@@ -40,11 +39,11 @@ import numpy as np
 
 from satbake._version import __version__
 from satbake.errors import OutputError, SettingsError
+from satbake.formats.atomic import AtomicFile, atomic_write
 from satbake.formats.cube_texels import (
     check_cube_levels,
     check_pixel_type,
     rgba_texels,
-    write_bytes_atomic,
 )
 
 IDENTIFIER = b"\xabKTX 20\xbb\r\n\x1a\n"
@@ -213,9 +212,9 @@ class Ktx2Stream:
             self.sizes, pixel_type, [6 * s * s * texel for s in self.sizes]
         )
         self._missing = set(range(len(self.sizes)))
-        self._tmp = self.path.with_name(f".{self.path.name}.tmp")
+        self._file: AtomicFile | None = AtomicFile(self.path)
+        self._fd = self._file.file.fileno()
         try:
-            self._fd: int | None = os.open(self._tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
             os.ftruncate(self._fd, total)  # the alignment padding reads as zeros
         except OSError as exc:
             self.abort()
@@ -239,26 +238,18 @@ class Ktx2Stream:
             self.abort()
             raise ValueError(f"{self.path}: levels {sorted(self._missing)} were never written")
         self._write(memoryview(self._head), 0)
-        try:
-            assert self._fd is not None
-            os.close(self._fd)
-            self._fd = None
-            os.replace(self._tmp, self.path)
-        except OSError as exc:
-            self.abort()
-            raise OutputError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
+        assert self._file is not None
+        file, self._file = self._file, None
+        file.commit()
 
     def abort(self) -> None:
         """Drop the file (no-op once closed or aborted)."""
-        if self._fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(self._fd)
-            self._fd = None
-        with contextlib.suppress(OSError):
-            self._tmp.unlink()
+        if self._file is not None:
+            file, self._file = self._file, None
+            file.abort()
 
     def _write(self, data: memoryview, offset: int) -> None:
-        if self._fd is None:
+        if self._file is None:
             raise ValueError(f"{self.path}: the stream is closed")
         try:
             while data:
@@ -277,7 +268,7 @@ def write_ktx2(
     zstd_level: int = ZSTD_LEVEL,
 ) -> None:
     """Write a KTX2 cube map: levels ``[6, S_k, S_k, 3]`` (GL face order), atomically."""
-    write_bytes_atomic(path, _ktx2_chunks(levels, pixel_type, supercompression, zstd_level))
+    atomic_write(path, _ktx2_chunks(levels, pixel_type, supercompression, zstd_level))
 
 
 @dataclass(frozen=True)

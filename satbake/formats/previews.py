@@ -27,7 +27,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from satbake.errors import OutputError
-from satbake.formats.cube_texels import atomic_output
+from satbake.formats.atomic import atomic_path
 from satbake.geometry import projections as proj
 from satbake.settings import PREVIEW_FORMATS
 
@@ -59,7 +59,7 @@ def write_image(
     if path.suffix.lower() == ".exr":
         spec.attribute("compression", "zip")
     spec.attribute("DateTime", "")  # no write time: the same pixels give the same bytes
-    with atomic_output(path) as tmp:
+    with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(path))  # the plugin is chosen by the real name
         if out is None:
             raise OutputError(f"{path}: cannot write: {oiio.geterror()}")

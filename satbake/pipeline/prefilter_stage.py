@@ -25,7 +25,7 @@ from satbake.geometry.paraboloid import FACE_NAMES
 from satbake.manifest import exr_entries, file_entry
 from satbake.pipeline.plan import BakePlan
 from satbake.prefilter.chain import IRRADIANCE_SIZE, OUTPUT_PADDING, build_chain, level_cube
-from satbake.prefilter.diffuse import decompose, face_grid, irradiance, sh_json
+from satbake.prefilter.diffuse import Environment, decompose, face_grid, irradiance, sh_json
 from satbake.sat.backends import Backend
 from satbake.settings import Settings
 from satbake.source.faces import Faces, RadianceSource
@@ -74,9 +74,15 @@ class PrefilterResult:
 class _Writer:
     """The EXRs of the stage, written on the background thread, and their manifest entries."""
 
-    def __init__(self, folder: Path, settings: Settings, attributes: dict[str, Any], write: Any):
+    def __init__(
+        self,
+        folder: Path,
+        settings: Settings,
+        attributes: dict[str, Any],
+        write: Callable[..., None],
+    ) -> None:
         self.folder, self.settings, self.attributes = folder, settings, attributes
-        self.write_in_background: Callable[..., None] = write
+        self.write_in_background = write
         self.entries: list[dict[str, Any]] = []
 
     def exr(self, role: str, name: str, data: np.ndarray, fields: dict[str, Any]) -> np.ndarray:
@@ -183,7 +189,11 @@ def run_prefilter(
 
 
 def _irradiance(
-    writer: _Writer, env: Any, settings: Settings, backend: Backend, layouts: tuple[str, ...]
+    writer: _Writer,
+    env: Environment,
+    settings: Settings,
+    backend: Backend,
+    layouts: tuple[str, ...],
 ) -> OutputLevel:
     method = settings.diffuse_method
     fields = {"method": method, "units": "E/pi (albedo-1 radiance)"}

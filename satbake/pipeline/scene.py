@@ -177,6 +177,8 @@ def levels_needed(
 
 def chain_levels(settings: Settings) -> tuple[float, ...]:
     """Roughness of each chain level these settings bake (``chain.roughness_levels``)."""
+    # Imported here, like every numpy-loading import of this module: the batch's parent process
+    # analyses the scene before it spawns its workers and never loads numpy itself.
     from satbake.prefilter.chain import roughness_levels
 
     return tuple(roughness_levels(settings.levels, settings.roughness))
@@ -191,7 +193,7 @@ def chain_orders(settings: Settings, roughness: float) -> tuple[str, tuple[int, 
     a ``sat`` level reads the orders of its lobe's fitted kernel mixture
     (``satbake.prefilter.lobes``).
     """
-    from satbake.prefilter.chain import plan_levels
+    from satbake.prefilter.chain import plan_levels  # numpy: see chain_levels
     from satbake.prefilter.lobes import mixture
 
     spec = plan_levels(settings.lobe, (float(roughness),), settings.face_size or 256)[0]
@@ -287,7 +289,7 @@ def analyse_scene(path: str | os.PathLike[str], *, max_memory: int | None = None
     files, opened non-blocking, and only up to :func:`texture_cap` of ``max_memory`` decoded; a
     texture refused gets a note and its material the full range.
     """
-    import pygltflib
+    import pygltflib  # only a --scene bake needs it
 
     path = Path(path)
     if not path.is_file():
@@ -584,7 +586,7 @@ def _pixel_ranges(
     4 bytes) exceed ``cap`` is not decoded.
     """
     cap = texture_cap() if cap is None else cap
-    import numpy as np
+    import numpy as np  # see chain_levels
     import OpenImageIO as oiio
 
     with tempfile.NamedTemporaryFile(suffix=suffix or ".png") as handle:

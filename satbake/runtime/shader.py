@@ -29,6 +29,7 @@ from typing import Any
 
 from satbake import _kernels as kernels
 from satbake.errors import OutputError, SettingsError
+from satbake.formats.atomic import atomic_write
 from satbake.manifest import file_entry
 from satbake.runtime.spec import RuntimeSpec, runtime_spec
 from satbake.settings import SHADER_LANGUAGES, Settings
@@ -261,7 +262,7 @@ def emit(
                 spirv[name] = compile_glsl(texts[name], stage, "vulkan", work, stem)
         if "glsl" in langs:
             for src, name, stage in SHADERS:
-                _write(out / name, texts[name])
+                atomic_write(out / name, texts[name])
                 entries.append(_entry(name, "glsl", stage, src, spec))
         for lang in cross:
             for src, name, stage in SHADERS:
@@ -271,19 +272,9 @@ def emit(
                 if lang == "hlsl" and validate:
                     recompile_hlsl(text, stage, work, name.rsplit(".", 1)[0])
                 target = f"{name}.{lang}"
-                _write(out / target, text)
+                atomic_write(out / target, text)
                 entries.append(_entry(target, lang, stage, src, spec))
     return entries
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write: {exc.strerror or exc}") from exc
 
 
 def bindings(spec: RuntimeSpec) -> list[dict[str, Any]]:

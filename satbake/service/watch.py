@@ -4,7 +4,7 @@
 each one once it is complete, bakes it into ``OUT/<name>/`` through :mod:`satbake.service.batch`
 workers, and records what it did in a SQLite state under OUT, so each input is processed exactly
 once per content, across restarts; :class:`WatchOptions` says how it runs.  Guarantees (each has
-a test in ``tests/test_watch.py``):
+a test in ``tests/service/test_watch.py``):
 
 * **Complete files only.**  A file is taken when its size, mtime and inode have not changed for
   ``settle`` seconds (or, with ``close_write``, at inotify's close-after-write when nothing changed

@@ -3,7 +3,7 @@ binds them (docs/runtime-shader.md, "Textures"), harness programs and read-back.
 
 Textures come from the bake's own files, read by independent readers: the SAT and irradiance
 EXRs by the OpenEXR bindings (``satbake.formats.exr.read_exr_parts``), the cube chain from its KTX2
-file (whose bytes ``tests/test_engine_outputs.py`` checks with ktx-parse).  moderngl cannot
+file (whose bytes ``tests/pipeline/test_engine_stage.py`` checks with ktx-parse).  moderngl cannot
 upload cube-map mip levels, so those go through ``glTexImage2D`` of the GLVND dispatch library
 (libOpenGL.so.0) on the current context.
 """

@@ -1,10 +1,10 @@
 """The reference runtime shader in float64: what ``satbake_ibl.glsl`` computes, on the CPU.
 
-The render tests (``tests/test_render.py``) compare every pixel the GL shader renders with this
-evaluator at the same float32 inputs, within :attr:`Evaluation.bound` (the float32 error model
-below, derived in ``docs/runtime-shader.md``, "Tolerances").  It reads the parameters the shader
-is emitted with (:func:`satbake.runtime.spec.runtime_spec`) and the bake's own files; nothing in
-the package uses it, so it lives with the tests.
+The render tests (``tests/runtime/test_render.py``) compare every pixel the GL shader renders
+with this evaluator at the same float32 inputs, within :attr:`Evaluation.bound` (the float32 error
+model below, derived in ``docs/runtime-shader.md``, "Tolerances").  It reads the parameters the
+shader is emitted with (:func:`satbake.runtime.spec.runtime_spec`) and the bake's own files;
+nothing in the package uses it, so it lives with the tests.
 
 Texture layout (what the shader binds; :func:`sat_layers`, :func:`irradiance_layers`): one 2-D
 array texture per SAT order, layer ``3 face + channel`` (face 0 front, channel R, G, B), texel

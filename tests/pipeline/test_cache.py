@@ -59,7 +59,7 @@ def work(monkeypatch):
 
     monkeypatch.setattr(pipeline, "load", load)
     monkeypatch.setattr(CPUBackend, "build_many", build_many)
-    monkeypatch.setitem(backends.REGISTRY, "cpu2", "tests.test_cache:OtherCPU")
+    monkeypatch.setitem(backends.REGISTRY, "cpu2", "tests.pipeline.test_cache:OtherCPU")
     return counts
 
 

@@ -13,7 +13,6 @@ import json
 import re
 import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,8 +24,8 @@ from satbake.runtime import shader
 from satbake.settings import SHADER_LANGUAGES
 from tests.helpers import bakes, render
 from tests.helpers import runtime_eval as runtime
+from tests.helpers.paths import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 U32 = 2.0**-24
 
 

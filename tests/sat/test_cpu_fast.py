@@ -1,12 +1,12 @@
 """The compiled CPU sweep's own code paths: fused multi-order builds and parallel row bands.
 
-``tests/test_backends.py`` checks ``CPUBackend.build`` against the reference; here the same
+``tests/sat/test_backends.py`` checks ``CPUBackend.build`` against the reference; here the same
 checks cover what a single ``build`` does not reach: ``build_many`` (plans that share an input
 transform built in one sweep, mixed with plans that do not), and row bands on 1-3 threads with
 band boundaries forced onto small and odd sizes (``MIN_BAND_ROWS`` lowered), up to 2048^2.
 
 * ``wrap`` (64- and 128-bit words, every order): bit-identical to ``reference_table``.
-* ``paper``: within the float bound of ``tests/test_backends.py`` (order 1: bit-identical, the
+* ``paper``: within the float bound of ``tests/sat/test_backends.py`` (order 1: bit-identical, the
   same sequential sums as numpy), and bit-identical across thread counts and between fused and
   separate builds (the sweep performs the same operations in the same order either way).
 """
@@ -46,7 +46,7 @@ def plans_of(image: np.ndarray, encoding: str) -> list[EncodingPlan]:
 
 
 def paper_tolerance(image: np.ndarray, plan: EncodingPlan) -> tuple[np.ndarray, np.ndarray]:
-    """(float64 table of g = fl(F - mu), tolerance): the bound of tests/test_backends.py."""
+    """(float64 table of g = fl(F - mu), tolerance): the bound of tests/sat/test_backends.py."""
     g = (image - plan.offset.astype(np.float32)).astype(np.float64)
     t64, a64, count = g, np.abs(g), np.ones_like(g)
     for _ in range(plan.order):
@@ -68,7 +68,7 @@ def check(image: np.ndarray, plan: EncodingPlan, table: np.ndarray, what: str) -
         return
     t64, tol = paper_tolerance(image, plan)
     err = np.abs(table.astype(np.float64) - t64)
-    # Tolerance: the gamma bound (any summation order obeys it; tests/test_backends.py).
+    # Tolerance: the gamma bound (any summation order obeys it; tests/sat/test_backends.py).
     assert np.all(err <= tol), f"{what}: worst err/bound {np.max(err / np.maximum(tol, 1e-300))}"
 
 

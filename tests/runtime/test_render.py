@@ -31,8 +31,8 @@ from satbake.manifest import read_manifest
 from satbake.prefilter.lobes import Lobe
 from tests.helpers import bakes, render
 from tests.helpers import runtime_eval as runtime
+from tests.helpers.paths import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "artifacts"
 SPHERE = (96, 96)  # orthographic unit sphere: 7238 shaded pixels
 PANORAMA = (128, 64)  # equirect: every direction, both faces, the seam band, the poles

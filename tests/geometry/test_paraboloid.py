@@ -143,7 +143,7 @@ def test_compiled_resampling_equals_the_numpy_path(monkeypatch, rotate, flip_x):
     sub-sample, fused; both round to float32 at the end, so they may differ by one float32 ulp
     per texel (2^-23 relative, bounded here by 2^-22 for the float64 summation-order difference
     before rounding).  (Equirect sources are resampled by exact footprints, which the numpy path
-    does not do: tests/test_footprint.py checks them against a float64 quadrature.)"""
+    does not do: tests/source/test_footprint.py checks them against a float64 quadrature.)"""
     from satbake.source import resample
 
     probe = _cube_probe(rotate, flip_x)

@@ -3,9 +3,9 @@
 Every file is read back by a reader that is not satbake's: KTX2 by ktx-parse (three.js's
 parser), DDS by Babylon.js's importer, EXR by the OpenEXR bindings, PNG by pypng, Radiance HDR
 by the RGBE decoder of tests/helpers/readers.py (written from the format description).  The
-writers' own byte-level tests are tests/test_ktx2.py, test_dds.py, test_brdf_lut.py and
-test_previews.py; these check what the bake wires in: which data lands in which mip, the manifest
-entries (format and shape of every texture), and the settings.
+writers' own byte-level tests are tests/formats/test_ktx2.py, test_dds.py and test_previews.py
+and tests/prefilter/test_brdf_lut.py; these check what the bake wires in: which data lands in
+which mip, the manifest entries (format and shape of every texture), and the settings.
 """
 
 from __future__ import annotations

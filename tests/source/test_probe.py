@@ -418,7 +418,8 @@ def test_unknown_ocio_config(tmp_path):
 
 
 def test_unnamed_chromaticities_convert_by_matrix(tmp_path):
-    """Any valid set converts (tests/test_colour.py checks the values); the option still wins."""
+    """Any valid set converts (tests/source/test_colour.py checks the values); the option still
+    wins."""
     odd = (0.5, 0.3, 0.3, 0.5, 0.2, 0.1, 0.31, 0.33)
     path = write_image(tmp_path / "odd.exr", equirect_image(smooth, 16), chromaticities=odd)
     label = "chromaticities (0.5 0.3 0.3 0.5 0.2 0.1 0.31 0.33)"

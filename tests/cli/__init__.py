@@ -1,0 +1,1 @@
+"""Tests of ``satbake_cli``, the command line (``cli/satbake_cli``)."""
