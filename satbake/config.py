@@ -20,7 +20,6 @@ Environment: ``SATBAKE_<FIELD>`` for any field of either object (``SATBAKE_FACE_
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import typing
@@ -336,9 +335,4 @@ def _convert(name: str, value: Any, hint: Any, from_text: bool) -> Any:
             for x in items
             if not (isinstance(x, str) and not x.strip())
         )
-    if origin in (Mapping, dict, typing.Mapping):
-        mapping = json.loads(value) if isinstance(value, str) else value
-        if not isinstance(mapping, dict):
-            raise TypeError(f"expected a table, not {value!r}")
-        return mapping
     return value

@@ -13,7 +13,7 @@ import json
 import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from satbake.errors import SettingsError
@@ -137,7 +137,6 @@ class Settings:
     brdf_lut_samples: int = 4096
     preview_format: str = "hdr"
     exr_compression: str = "zip"
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.orders or any(o not in ORDERS for o in self.orders):
@@ -266,9 +265,7 @@ class Settings:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        data = dataclasses.asdict(self)
-        data["extra"] = dict(self.extra)
-        return data
+        return dataclasses.asdict(self)
 
     def key(self, version: str) -> str:
         """sha256 over the canonical JSON of the settings and the satbake version."""

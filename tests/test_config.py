@@ -102,7 +102,6 @@ def test_environment_values_are_typed(tmp_path):
         "SATBAKE_MAX_MEMORY": "512M",
         "SATBAKE_ROTATE": "90",
         "SATBAKE_POLL": "true",
-        "SATBAKE_EXTRA": '{"note": "x"}',
         "SATBAKE_FAULT_SLOW": "1",  # test hooks and other SATBAKE_* names are not settings
         "SATBAKE_WORKER_HOOK": "tests.helpers.faults:install",
         "SATBAKE": "/usr/bin/satbake",
@@ -110,7 +109,7 @@ def test_environment_values_are_typed(tmp_path):
     config = load_config(env=env, discover=False)
     assert config.settings.orders == (1, 3) and config.settings.face_size is None
     assert config.settings.max_memory == 512 << 20 and config.settings.rotate == 90.0
-    assert config.options.poll is True and config.settings.extra == {"note": "x"}
+    assert config.options.poll is True
     with pytest.raises(SettingsError, match="environment"):
         load_config(env={"SATBAKE_FACE_SIZE": "many"}, discover=False)
     assert parse_size("4G") == 4 << 30 and parse_size(1024) == 1024

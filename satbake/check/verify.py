@@ -237,7 +237,7 @@ def verify(
     start = time.perf_counter()
     folder = Path(out_dir)
     manifest = read_manifest(folder)
-    settings = Settings.from_mapping(
+    settings = Settings.from_mapping(  # "extra": an always-empty field of bakes before 2026-12-21
         {k: v for k, v in manifest["settings"].items() if k != "extra"}
     )
     path = Path(probe_path) if probe_path is not None else Path(manifest["input"]["path"])
