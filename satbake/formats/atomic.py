@@ -19,6 +19,7 @@ import contextlib
 import fcntl
 import json
 import os
+import secrets
 import shutil
 import tempfile
 import time
@@ -160,15 +161,22 @@ class AtomicFile:
     ``OSError`` becomes an :class:`~satbake.errors.OutputError` naming ``path``.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], mode: int = 0o666) -> None:
+        """``mode``: the file's permissions before the umask, as for ``open()`` (0o666), or
+        0o600 for a private cache file."""
         self.path = Path(path)
-        try:
-            fd, name = tempfile.mkstemp(
-                prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent
-            )
-        except OSError as exc:
-            raise self._error(exc) from exc
-        self._tmp = Path(name)
+        for _ in range(100):  # a clash of 32 random bits, twice in a row, is a broken system
+            tmp = self.path.with_name(f".{self.path.name}.{secrets.token_hex(4)}.tmp")
+            try:  # O_EXCL: never another's file; the kernel applies the umask, as open() does
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, mode)
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise self._error(exc) from exc
+            break
+        else:
+            raise OutputError(f"{self.path}: cannot write: no free temporary name")
+        self._tmp = tmp
         self._file = os.fdopen(fd, "wb")
 
     def _error(self, exc: OSError) -> OutputError:
@@ -195,9 +203,6 @@ class AtomicFile:
         """Close the file and rename it over :attr:`path`."""
         try:
             self._file.close()
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self._tmp, 0o666 & ~umask)  # mkstemp makes it 0600: publish an ordinary file
             os.replace(self._tmp, self.path)
         except OSError as exc:
             self.abort()

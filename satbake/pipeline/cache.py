@@ -283,10 +283,12 @@ class TableCache:
         }
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with AtomicFile(path) as out:
+            with AtomicFile(path, mode=0o600) as out:  # private, like every cache entry
                 np.savez(out.file, data=table.data, meta=np.array(json.dumps(meta)))
         except (OSError, OutputError) as exc:
-            _log.warning("cache: cannot store %s: %s", path.name, exc)
+            cause = exc.__cause__ if isinstance(exc.__cause__, OSError) else exc
+            reason = cause.strerror if isinstance(cause, OSError) and cause.strerror else cause
+            _log.warning("cache: cannot store %s: %s", path.name, reason)
 
 
 class CachingBackend:

@@ -80,10 +80,8 @@ def build_tables(
 def _backend(settings: Settings, tables: TableCache | None) -> Iterator[Any]:
     """The bake's one backend, for the table and prefilter stages: through the SAT cache when
     there is one (:class:`~satbake.pipeline.cache.CachingBackend`, which answers the same calls as
-    a :class:`~satbake.sat.backends.Backend`), None when no stage needs it."""
-    if "sat" not in settings.outputs and not _PREFILTER_OUTPUTS & set(settings.outputs):
-        yield None
-    elif tables is None:
+    a :class:`~satbake.sat.backends.Backend`)."""
+    if tables is None:
         with backends.open_backend(settings.backend) as backend:
             yield backend
     else:
@@ -176,10 +174,12 @@ def _bake(
     plan = plan_bake(probe, config)
     with _timed(timings, "faces"):
         faces = to_dual_paraboloid(probe, plan.work_size, plan.padding, plan.supersample)
-    with _backend(config, table_cache) as backend:
+    with contextlib.ExitStack() as backend_scope:  # the backend: opened once, closed early
+        backend: Any = None
         tables: dict[tuple[int, int], SatTable] = {}
         backend_info = {"name": "none", "device": ""}
         if "sat" in config.outputs:
+            backend = backend_scope.enter_context(_backend(config, table_cache))
             with _timed(timings, "sat"):
                 tables = build_tables(faces, config, plan.max_width, backend)
                 backend_info = _backend_info(backend)
@@ -190,7 +190,8 @@ def _bake(
                     files += _write_tables(staging, order, tables, config)
             prefiltered: PrefilterResult | None = None
             if _PREFILTER_OUTPUTS & set(config.outputs):  # docs/chains.md
-                if backend_info["name"] == "none":
+                if backend is None:  # opened inside the staging folder: an unwritable OUT first
+                    backend = backend_scope.enter_context(_backend(config, table_cache))
                     backend_info = {"name": backend.name, "device": backend.device()}
                 with _timed(timings, "prefilter"):
                     attributes = _common_attributes(probe, faces, plan.face_size)
@@ -202,10 +203,11 @@ def _bake(
                         backend,
                         attributes,
                         probe,
-                        engine.stream_level,
+                        on_cube=engine.stream_level,
                     )
                 files += prefiltered.entries
                 timings.update(prefiltered.timings)
+            backend_scope.close()  # no stage below needs it: a failing close publishes nothing
             engine_result = engine.finish(prefiltered)
             files += engine_result.entries
             timings.update(engine_result.timings)

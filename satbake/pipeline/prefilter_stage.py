@@ -175,7 +175,8 @@ def run_prefilter(
                     data = writer.exr("chain", name, data, cube_fields)
                     on_cube(write_in_background, spec.index, data)
                     out = replace(out, cube=data, cube_path=name)
-                result.levels.append(out)
+                if out.dp is not None or out.cube is not None:  # chain_layouts=(): no files
+                    result.levels.append(out)
             result.timings["chain_write"] = time.perf_counter() - t0
         if "irradiance" in outputs:
             t0 = time.perf_counter()

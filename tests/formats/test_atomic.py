@@ -39,3 +39,39 @@ def test_write_json_reports_the_file_on_failure(tmp_path):
     missing = tmp_path / "no-such-folder" / "m.json"
     with pytest.raises(OutputError, match=r"m\.json"):
         atomic.write_json(missing, {"a": 1})
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_atomic_files_get_the_umask_like_open_and_never_change_it(tmp_path, monkeypatch, umask):
+    """Published files have the mode ``open()`` gives (0o666 less the umask), private cache
+    files 0o600, and the process umask is never touched: threads creating files meanwhile keep
+    their modes (decision 39; an umask(0) window once gave another thread's files 0o666)."""
+    previous = os.umask(umask)
+    try:
+
+        def no_umask(_mask):
+            raise AssertionError("AtomicFile changed the process umask")
+
+        monkeypatch.setattr(os, "umask", no_umask)
+        atomic.atomic_write(tmp_path / "public.bin", b"x")
+        with atomic.AtomicFile(tmp_path / "private.npz", mode=0o600) as file:
+            file.write(b"y")
+        with atomic.atomic_path(tmp_path / "by-name.png") as temporary:
+            temporary.write_bytes(b"z")
+        monkeypatch.undo()
+    finally:
+        os.umask(previous)
+    assert (tmp_path / "public.bin").stat().st_mode & 0o777 == 0o666 & ~umask
+    assert (tmp_path / "by-name.png").stat().st_mode & 0o777 == 0o666 & ~umask
+    assert (tmp_path / "private.npz").stat().st_mode & 0o777 == 0o600
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["by-name.png", "private.npz", "public.bin"]
+
+
+def test_an_aborted_atomic_file_leaves_the_old_file_and_no_temporary(tmp_path):
+    target = tmp_path / "chain.ktx2"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError), atomic.AtomicFile(target) as file:
+        file.write(b"new, half")
+        raise RuntimeError("disk on fire")
+    assert target.read_bytes() == b"old" and os.listdir(tmp_path) == ["chain.ktx2"]
