@@ -13,6 +13,7 @@ prints :data:`EXIT_CODES_HELP`, made from it (docs/pipeline.md has the table per
 from __future__ import annotations
 
 import enum
+import itertools
 from pathlib import Path
 
 
@@ -31,6 +32,7 @@ class ExitCode(enum.IntEnum):
     )
     PARTIAL = 6  # several probes: some baked, some failed (each failure is reported)
     BUSY = 7  # a satbake watch daemon holds this OUT folder (watch and bake)
+    NOT_ACCURATE = 8  # satbake verify --goals / --fail-above: a check is above its limit
     INTERRUPTED = 130  # SIGINT / SIGTERM before the work was done
 
 
@@ -43,23 +45,25 @@ _HELP_LABELS = {
     ExitCode.WRITE_FAILED: "output write failed",
     ExitCode.PARTIAL: "some probes failed, others baked",
     ExitCode.BUSY: "OUT in use by a watch",
+    ExitCode.NOT_ACCURATE: "verify: above a limit",
     ExitCode.INTERRUPTED: "interrupted",
 }
 # The help table's columns, top to bottom, each with the width its labels are padded to.
 _HELP_COLUMNS = (
-    (17, (ExitCode.OK, ExitCode.INTERNAL, ExitCode.USAGE)),
-    (23, (ExitCode.BAD_INPUT, ExitCode.NO_BACKEND, ExitCode.WRITE_FAILED)),
-    (0, (ExitCode.PARTIAL, ExitCode.INTERRUPTED, ExitCode.BUSY)),
+    (17, (ExitCode.OK, ExitCode.INTERNAL, ExitCode.USAGE, ExitCode.BAD_INPUT)),
+    (32, (ExitCode.NO_BACKEND, ExitCode.WRITE_FAILED, ExitCode.PARTIAL, ExitCode.BUSY)),
+    (0, (ExitCode.NOT_ACCURATE, ExitCode.INTERRUPTED)),
 )
 
 
 def _help_table() -> str:
-    rows = zip(*(codes for _, codes in _HELP_COLUMNS), strict=True)
+    rows = itertools.zip_longest(*(codes for _, codes in _HELP_COLUMNS))
     widths = [width for width, _ in _HELP_COLUMNS]
     lines = [
         "".join(
             f"{code.value:>3}  {_HELP_LABELS[code]:<{width}}"
             for code, width in zip(row, widths, strict=True)
+            if code is not None
         ).rstrip()
         for row in rows
     ]

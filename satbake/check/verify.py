@@ -22,6 +22,26 @@ lookup by direction reads), both faces; cube texels on all six faces.  Per check
 * energy ratio: the output's solid-angle-weighted integral over the whole sphere (every texel of
   the output, exact texel solid angles, dual-paraboloid discs counted once) divided by the
   source's.  Normalised rotationally symmetric lobes conserve energy, so it should be 1.
+
+**At random directions, as a renderer reads** (issue #16: a shader reads between texel centres,
+where a texel-centre check cannot see the interpolation of a sharp level).  ``directions``
+directions uniform on the sphere, drawn once per report from their own stream of ``seed``
+(:data:`DIRECTION_STREAM`: the texel sample above is drawn exactly as without them), the same
+directions for every output.  Each output is looked up there as the runtime shader looks it up
+(:mod:`satbake.geometry.sampling`): dual-paraboloid files bilinearly per face with the shader's
+seam blend (``eps = 2 SEAM_TEXELS / N`` of that output), cube files with GL's seamless bilinear
+cube filtering.  The reference is the same ground truth at exactly those directions (lobes and
+irradiance; level r = 0: the footprint average of a texel of that output centred on the
+direction, on its face).  Per direction the error is::
+
+    |got - truth|_1 / max(|truth|_1, FLOOR * mean over the directions of |truth|_1)
+
+(the floor keeps a relative figure meaningful on the dark side of a sun, where ``truth`` is
+~0); reported as ``dir_mean``, ``dir_p99``, ``dir_max``.  :data:`GOALS` are issue #16's: every
+GGX level with r > 0 within 3 % mean and 10 % max, irradiance within 1 % mean and 3 % max.
+Level r = 0 and Phong levels have no goal (``goal_mean`` null): level 0 is the unfiltered face,
+whose error between texel centres is the interpolation of the probe's own detail, not a
+prefilter's error.
 """
 
 from __future__ import annotations
@@ -39,18 +59,24 @@ from satbake.errors import ProbeError
 from satbake.formats.exr import read_exr_parts
 from satbake.geometry import paraboloid as pb
 from satbake.geometry import projections as proj
+from satbake.geometry import sampling
 from satbake.geometry.cube import CUBE_FACE_NAMES
 from satbake.manifest import read_manifest
 from satbake.pipeline.cache import input_sha256
 from satbake.pipeline.flow import load
 from satbake.prefilter.lobes import Lobe, ignore_underflow
+from satbake.runtime.spec import SEAM_TEXELS
 from satbake.settings import Settings
 
-__all__ = ["Check", "format_report", "verify"]
+__all__ = ["GOALS", "Check", "direction_error", "format_report", "verify"]
 
 FOOTPRINT_SAMPLES = 12  # per texel axis, bilinear reads (supersampled bakes)
 EXACT_FOOTPRINT_SAMPLES = 64  # per texel axis, pixel reads (exact-footprint bakes)
 REFINE_ABOVE, REFINED_SAMPLES = 2e-3, 256  # texels checked again, finer (_refined)
+DIRECTIONS = 512  # random directions per report (all outputs), the CLI's --directions default
+DIRECTION_STREAM = 16  # the directions' generator: default_rng([DIRECTION_STREAM, seed])
+FLOOR = 0.05  # the error's denominator is at least FLOOR x the mean |truth|_1 of the output
+GOALS = {"ggx": (0.03, 0.10), "irradiance": (0.01, 0.03)}  # (mean, max) at random directions
 
 
 @dataclass(frozen=True)
@@ -70,12 +96,77 @@ class Check:
     p99: float
     max: float
     energy_ratio: float
+    dir_samples: int = 0  # random directions (0: not checked)
+    dir_mean: float | None = None
+    dir_p99: float | None = None
+    dir_max: float | None = None
+    goal_mean: float | None = None  # GOALS for this output, None where it has none
+    goal_max: float | None = None
+    within_goals: bool | None = None  # None: no goal (or no directions)
 
 
 def _relative(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
     den = np.abs(ref).sum(axis=-1)
     err = np.abs(est - ref).sum(axis=-1)
     return np.asarray(err / np.maximum(den, 1e-300))
+
+
+def direction_error(got: np.ndarray, truth: np.ndarray, floor: float = FLOOR) -> np.ndarray:
+    """Per direction ``|got - truth|_1 / max(|truth|_1, floor * mean(|truth|_1))`` (L1 over the
+    channels, the mean over all the rows of ``truth``: one output's directions)."""
+    size = np.abs(truth).sum(axis=-1)
+    den = np.maximum(size, floor * float(size.mean()))
+    err = np.abs(got - truth).sum(axis=-1)
+    return np.asarray(err / np.maximum(den, 1e-300))
+
+
+def _goal(entry: dict[str, Any]) -> tuple[float, float] | None:
+    if entry["role"] == "irradiance":
+        return GOALS["irradiance"]
+    if entry.get("lobe") == "ggx" and float(entry.get("roughness") or 0.0) > 0.0:
+        return GOALS["ggx"]
+    return None
+
+
+def random_directions(count: int, seed: int) -> np.ndarray:
+    """``count`` directions uniform on the sphere ``[count, 3]``, the report's own stream."""
+    rng = np.random.default_rng([DIRECTION_STREAM, seed])
+    d = rng.standard_normal((count, 3))
+    return np.asarray(d / np.linalg.norm(d, axis=1, keepdims=True))
+
+
+def _at_directions(
+    entry: dict[str, Any],
+    faces: dict[str, np.ndarray],
+    dirs: np.ndarray,
+    source: gt.SourceTexels,
+    probe: Any,
+    resampling: str,
+    truths: dict[tuple[Any, ...], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """(got, truth) ``[D, 3]`` of one output at ``dirs``: the renderer's lookup of its files and
+    the ground truth there (shared between layouts through ``truths``, except level 0, whose
+    reference is a texel of this output)."""
+    size, padding = int(entry["size"]), int(entry.get("padding", 0))
+    dual = entry["layout"] == "dual-paraboloid"
+    if dual:
+        stack = np.stack([faces[n] for n in pb.FACE_NAMES])
+        got = sampling.dual_paraboloid_lookup(stack, padding, dirs, 2.0 * SEAM_TEXELS / size)
+    else:
+        got = sampling.cube_lookup(np.stack([faces[n] for n in CUBE_FACE_NAMES]), dirs)
+    delta = entry["role"] == "chain" and Lobe(entry["lobe"], float(entry["roughness"])).is_delta
+    if not delta:
+        key = (entry["role"], entry.get("lobe"), entry.get("roughness"))
+        if key not in truths:
+            truths[key] = _reference(entry, source, probe, dirs, None, None, resampling)
+        return got, truths[key]
+    if dual:
+        face, s, t = pb.dir_to_face(dirs)
+        dp = (s, t, face)
+        return got, _reference(entry, source, probe, dirs, dp, None, resampling)
+    face, x, y = proj.dir_to_cube(dirs, size)  # a texel-sized footprint centred on (x, y)
+    cube = (face, y - 0.5, x - 0.5)
+    return got, _reference(entry, source, probe, dirs, None, cube, resampling)
 
 
 def _groups(manifest: dict[str, Any]) -> list[list[dict[str, Any]]]:
@@ -227,8 +318,10 @@ def verify(
     seed: int = 0,
     probe_path: str | Path | None = None,
     allow_changed_source: bool = False,
+    directions: int = DIRECTIONS,
 ) -> dict[str, Any]:
-    """Check every chain / irradiance output of the bake in ``out_dir``; JSON-ready report.
+    """Check every chain / irradiance output of the bake in ``out_dir``; JSON-ready report:
+    ``samples`` texel centres per output, and ``directions`` random directions (0: none).
 
     The source's sha256 is checked against the manifest's ``input.sha256`` first: a source that
     changed since the bake is a :class:`~satbake.errors.ProbeError` (exit 3), since every error
@@ -261,6 +354,8 @@ def verify(
     source_energy = source.solid_angle @ source.radiance
     rng = np.random.default_rng(seed)
     resampling = str(manifest.get("resampling", "supersampled"))  # (older manifests: supersampled)
+    dir_sample = random_directions(directions, seed) if directions > 0 else None
+    truths: dict[tuple[Any, ...], np.ndarray] = {}
     checks: list[Check] = []
     for entries in _groups(manifest):
         entry = entries[0]
@@ -292,6 +387,21 @@ def verify(
         err = _relative(est, ref)
         if resampling == "exact-footprints" and entry["role"] == "chain" and not entry["roughness"]:
             err = _refined(err, est, entry, probe, dp, cube)
+        at_dirs: dict[str, Any] = {}
+        goal = _goal(entry)
+        if dir_sample is not None:
+            got, truth = _at_directions(entry, faces, dir_sample, source, probe, resampling, truths)
+            derr = direction_error(got, truth)
+            at_dirs = {
+                "dir_samples": int(derr.size),
+                "dir_mean": float(derr.mean()),
+                "dir_p99": float(np.quantile(derr, 0.99)),
+                "dir_max": float(derr.max()),
+            }
+            if goal is not None:
+                at_dirs["within_goals"] = bool(
+                    at_dirs["dir_mean"] <= goal[0] and at_dirs["dir_max"] <= goal[1]
+                )
         checks.append(
             Check(
                 role=entry["role"],
@@ -307,18 +417,32 @@ def verify(
                 p99=float(np.quantile(err, 0.99)),
                 max=float(err.max()),
                 energy_ratio=float(np.sum(energy) / np.sum(source_energy)),
+                goal_mean=None if goal is None else goal[0],
+                goal_max=None if goal is None else goal[1],
+                **at_dirs,
             )
         )
     checks.sort(key=lambda c: (c.role, c.layout, c.level if c.level is not None else -1))
+    judged = [c.within_goals for c in checks if c.within_goals is not None]
     return {
         "out_dir": str(folder),
         "probe": str(path),
         "samples": samples,
         "seed": seed,
+        "directions": max(int(directions), 0),
+        "goals": {name: {"mean": m, "max": x} for name, (m, x) in GOALS.items()},
+        "within_goals": all(judged) if judged else None,
         "source_mean_radiance": [float(v) for v in source_energy / (4.0 * math.pi)],
         "checks": [asdict(c) for c in checks],
         "seconds": round(time.perf_counter() - start, 3),
     }
+
+
+def _level_columns(check: dict[str, Any]) -> tuple[str, str]:
+    """The report's level and roughness columns of a check (blank for irradiance)."""
+    level = "" if check["level"] is None else str(check["level"])
+    rough = "" if check["roughness"] is None else f"{check['roughness']:.3f}"
+    return level, rough
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -330,12 +454,32 @@ def format_report(report: dict[str, Any]) -> str:
         f"{'size':>5} {'mean':>8} {'p99':>8} {'max':>8} {'energy':>8}",
     ]
     for c in report["checks"]:
-        level = "" if c["level"] is None else str(c["level"])
-        rough = "" if c["roughness"] is None else f"{c['roughness']:.3f}"
+        level, rough = _level_columns(c)
         lines.append(
             f"{c['role']:<10} {c['layout']:<16} {c['lobe']:<7} {level:>5} {rough:>6} "
             f"{c['method']:<11} {c['size']:>5} {100 * c['mean']:>7.3f}% {100 * c['p99']:>7.3f}% "
             f"{100 * c['max']:>7.3f}% {c['energy_ratio']:>8.5f}"
         )
+    if report.get("directions"):
+        lines += [
+            "",
+            f"at {report['directions']} random directions (seed {report['seed']}), read as a "
+            "renderer reads: bilinear + seam blend (dual-paraboloid), seamless bilinear (cube); "
+            f"error floor {FLOOR:g} x mean",
+            f"{'output':<10} {'layout':<16} {'lobe':<7} {'level':>5} {'rough':>6} "
+            f"{'mean':>8} {'p99':>8} {'max':>8}  {'goal (mean / max)':<17} {'':<6}",
+        ]
+        for c in report["checks"]:
+            level, rough = _level_columns(c)
+            if c.get("goal_mean") is None:
+                goal, verdict = "-", ""
+            else:
+                goal = f"{100 * c['goal_mean']:g}% / {100 * c['goal_max']:g}%"
+                verdict = "ok" if c["within_goals"] else "ABOVE"
+            lines.append(
+                f"{c['role']:<10} {c['layout']:<16} {c['lobe']:<7} {level:>5} {rough:>6} "
+                f"{100 * c['dir_mean']:>7.3f}% {100 * c['dir_p99']:>7.3f}% "
+                f"{100 * c['dir_max']:>7.3f}%  {goal:<17} {verdict:<6}".rstrip()
+            )
     lines.append(f"({report['seconds']:.1f} s)")
     return "\n".join(lines)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from satbake.check.verify import format_report, verify
+from satbake.errors import ExitCode
 from satbake.formats.exr import read_exr_parts
 from satbake.manifest import entries, read_manifest
 from satbake.pipeline.flow import bake
@@ -98,7 +99,7 @@ def test_verify_cli_json(baked, capsys):
     assert {c["role"] for c in report["checks"]} == {"chain", "irradiance"}
     assert (
         main(["verify", str(out), "--samples", "8", "--probe", str(probe), "--fail-above", "0"])
-        == 1
+        == ExitCode.NOT_ACCURATE
     )
     assert main(["verify", str(out.parent / "missing")]) != 0
 
