@@ -4,7 +4,8 @@ PROBE may be a file, a folder (its probe files) or a glob.  Probes bake in paral
 within the ``--max-memory`` budget, through the content cache (``OUT/.satbake-cache``: an
 unchanged probe is not baked again; ``--force`` rebuilds).  ``--scene`` skips what a glTF scene
 does not use.  Settings come from satbake.toml / [tool.satbake], SATBAKE_* variables and flags.
-``--cluster ADDRESS`` bakes each probe as a task on Dask distributed instead (docs/distributed.md).
+``--cluster ADDRESS`` bakes each probe as a task on Dask distributed instead (docs/distributed.md;
+not with ``--jobs``: the workers' threads are the parallelism).
 A failing probe never stops the others; each failure is reported on stderr (and in the ``--json``
 summary).  Exit code: 0 all baked, 3 every probe was bad input, 6 some failed, 4/5 as named.
 """
@@ -254,7 +255,11 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     """Work selection and execution: jobs, cache, scene skipping (docs/pipeline.md)."""
     run_group = p.add_argument_group("running")
     run_group.add_argument(
-        "-j", "--jobs", type=int, metavar="N", help="parallel bakes (default: one per CPU)"
+        "-j",
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="parallel bakes (default: one per CPU; not with --cluster)",
     )
     run_group.add_argument(
         "--force", action="store_true", help="rebuild even when the cache holds the result"
@@ -289,6 +294,18 @@ def add_skip_arguments(p: argparse.ArgumentParser) -> None:
         )
 
 
+def check_jobs(args: argparse.Namespace, cluster: str | None) -> None:
+    """``--jobs`` given on the command line with a cluster (``--cluster``, satbake.toml or
+    ``SATBAKE_CLUSTER``) is a usage error: on a cluster the Dask workers' threads are the
+    parallelism, and ignoring a flag typed on purpose would hide that.  A ``jobs`` from a config
+    file or ``SATBAKE_JOBS`` is a default for local runs and is left unused."""
+    if getattr(args, "jobs", None) is not None and cluster:
+        raise SettingsError(
+            f"--jobs and --cluster ({cluster}) cannot be combined: on a cluster the Dask "
+            "workers' threads are the parallelism (dask worker --nthreads N)"
+        )
+
+
 def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> SceneNeeds | None:
     """The :class:`satbake.pipeline.scene.SceneNeeds` of ``--scene`` and ``--no-diffuse`` (or
     None).  Scene textures are read within ``max_memory`` (``satbake.pipeline.scene.texture_cap``).
@@ -314,6 +331,7 @@ def run(args: argparse.Namespace) -> int:
         args, jobs=args.jobs, cache_dir=args.cache_dir, cluster=getattr(args, "cluster", None)
     )
     settings, options = config.settings, config.options
+    check_jobs(args, options.cluster)
     needs = needs_from_args(args, settings.max_memory)
     if needs is not None and not args.quiet:
         for note in needs.notes:  # a texture not read and why, a material library...

@@ -7,7 +7,9 @@ bakes a file twice and a file replaced with new content bakes again.  Bad inputs
 ``OUT/failed/`` with a ``.error.txt``.  inotify through watchdog, or ``--poll`` (network shares).
 Logs are JSON lines on stderr.  SIGTERM / SIGINT: running bakes get ``--grace`` seconds, then are
 abandoned cleanly; exit 0.  ``--once`` processes what is there and exits: 0, 6 if inputs were
-quarantined, 5 if retries are pending.  See docs/pipeline.md.
+quarantined, 5 if retries are pending.  ``--cluster ADDRESS`` bakes each file as a task on Dask
+distributed (OUT on a file system every worker sees; not with ``--jobs``); a scheduler that goes
+away is exit 4, and a restart resumes.  See docs/pipeline.md and docs/distributed.md.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from satbake_cli.bake import (
     add_config_arguments,
     add_settings_arguments,
     add_skip_arguments,
+    check_jobs,
     config_from_args,
     needs_from_args,
 )
@@ -58,7 +61,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="a file that fails to read is quarantined once unchanged this long; before, it is "
         "waited for (a paused writer) (max(5 x settle, 10))",
     )
-    daemon.add_argument("-j", "--jobs", type=int, metavar="N", help="parallel bakes (1)")
+    daemon.add_argument(
+        "-j", "--jobs", type=int, metavar="N", help="parallel bakes (1; not with --cluster)"
+    )
+    daemon.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="bake on Dask distributed: tcp://HOST:PORT of a scheduler, or local:N worker "
+        "processes (OUT on a file system every worker sees; docs/distributed.md)",
+    )
     daemon.add_argument(
         "--retry-delay", type=float, metavar="S", help="first retry after a write failure (5)"
     )
@@ -91,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
         grace=args.grace,
         quarantine_after=args.quarantine_after,
         cache_dir=None if args.cache_dir is None else str(args.cache_dir),
+        cluster=args.cluster,
     )
+    check_jobs(args, config.options.cluster)
     options = WatchOptions.from_pipeline(
         config.options, once=args.once, close_write=args.close_write
     )

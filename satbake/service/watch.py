@@ -31,6 +31,15 @@ a test in ``tests/service/test_watch.py``):
   out of INBOX.  One daemon per OUT (an exclusive lock).
 * **Clean stop.**  :meth:`Watcher.stop` (SIGTERM / SIGINT in the CLI) lets running bakes finish
   for ``grace`` seconds, then kills them; their rows go back to the queue.
+
+With ``options.cluster`` (``satbake watch --cluster ADDRESS``) the same loop hands its jobs to a
+:class:`satbake.service.cluster.ClusterPool` instead of the local :class:`WorkerPool`: each job is
+a Dask task, at most two per worker thread in flight, and everything above (the state, the
+snapshots, which live in OUT and so must be on a file system every worker sees, quarantine,
+retries, ``once``) is unchanged.  A scheduler that goes away ends :meth:`Watcher.run` with
+:class:`~satbake.service.cluster.ClusterUnavailable` (exit 4): the running jobs go back to the
+queue, as at a clean stop, and the next start bakes them (through the cache: what a worker had
+already published is ``unchanged``).
 """
 
 from __future__ import annotations
@@ -59,10 +68,11 @@ from watchdog.observers import Observer
 from satbake._version import __version__
 from satbake.config import PipelineOptions
 from satbake.errors import ExitCode, OutputBusy, OutputError, ProbeError, SettingsError
-from satbake.formats.atomic import atomic_write
+from satbake.formats.atomic import atomic_write, sweep_staging
 from satbake.pipeline.cache import CACHE_DIRNAME, output_settings
 from satbake.service import naming
 from satbake.service.batch import PROBE_SUFFIXES, BakeResult, Job, WorkerPool, estimate_memory
+from satbake.service.cluster import ClusterPool, ClusterUnavailable
 from satbake.service.logs import EventLog
 from satbake.settings import Settings
 
@@ -90,7 +100,8 @@ class WatchBusy(OutputBusy):
 class WatchOptions(PipelineOptions):
     """How the daemon runs: the :class:`~satbake.config.PipelineOptions` (jobs, cache, the settle,
     retry and stop timings: what config files, ``SATBAKE_*`` and flags set) and the switches only
-    the daemon has.  ``jobs`` None is one bake at a time; ``cluster`` is not used here.
+    the daemon has.  ``jobs`` None is one bake at a time; with ``cluster`` (an address, as for
+    ``satbake bake``) the bakes are Dask tasks and ``jobs`` is not used.
     ``quarantine_after`` None is ``max(5 x settle, 10)`` seconds (:attr:`hold_window`)."""
 
     once: bool = False  # process what is there, then stop
@@ -304,9 +315,14 @@ class Watcher:
                 os.close(self._lock_fd)
                 self._lock_fd = None
             raise
-        self.pool = WorkerPool(
-            self.options.workers, settings.max_memory, "json", on_done=self.wake.set
-        )
+        try:
+            self.pool = self._open_pool(settings)
+        except BaseException:  # no scheduler: let go of the state and OUT again
+            self.state.close()
+            if self._lock_fd is not None:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+            raise
         self._recover()
 
     # -- set-up -------------------------------------------------------------------------------
@@ -316,6 +332,22 @@ class Watcher:
             raise SettingsError(f"{self.inbox}: INBOX is not a folder")
         if _within(self.out, self.inbox) or _within(self.inbox, self.out):
             raise SettingsError(f"OUT ({self.out}) and INBOX ({self.inbox}) must not nest")
+
+    def _open_pool(self, settings: Settings) -> WorkerPool | ClusterPool:
+        """Local worker processes, or a Dask cluster's workers (``options.cluster``)."""
+        if not self.options.cluster:
+            return WorkerPool(
+                self.options.workers, settings.max_memory, "json", on_done=self.wake.set
+            )
+        return ClusterPool.open(
+            self.options.cluster,
+            settings,
+            prefix="satbake-watch",
+            log_format="json",
+            on_done=self.wake.set,
+            per_thread=2,  # the next task waits on the scheduler while one runs
+            hint="satbake watch resumes from its state database",
+        )
 
     def _acquire(self) -> None:
         try:
@@ -341,6 +373,7 @@ class Watcher:
         for (name,) in interrupted:
             self._remove_staging(self._dest(name))
             self.log("recovered", name=name, why="interrupted by a crash: baking it again")
+        sweep_staging(self.out)  # any a killed worker left (an abandoned Dask task's, once done)
         shutil.rmtree(self.out / WORK_DIR, ignore_errors=True)
 
     # -- public loop --------------------------------------------------------------------------
@@ -358,30 +391,37 @@ class Watcher:
             out=str(self.out),
             pid=os.getpid(),
             settle=self.options.settle,
-            jobs=self.options.workers,
+            jobs=self.pool.jobs,
             mode="poll" if self.options.poll else "inotify",
             once=self.options.once,
+            **({"cluster": self.options.cluster} if self.options.cluster else {}),
         )
         if not self.options.poll and not self.options.once:
             self._start_observer()
         try:
-            while True:
-                try:
-                    delay = self.step()
-                except Exception as exc:  # keep going: log it, back off, try again
-                    self.log("loop-error", "error", error=repr(exc))
-                    delay = max(1.0, min(self.options.retry_delay, 10.0))
-                    if self.stop_event.is_set():
-                        self._abandon()
-                if self.options.once and self._idle():
-                    break
-                if self.stop_event.is_set() and not self._running:
-                    break
-                self.wake.wait(delay)
-                self.wake.clear()
-            left = self.state.one("SELECT COUNT(*) FROM jobs")
-        finally:
-            self._shutdown()
+            try:
+                while True:
+                    try:
+                        delay = self.step()
+                    except ClusterUnavailable:  # the Dask scheduler went away: nothing can bake
+                        raise
+                    except Exception as exc:  # keep going: log it, back off, try again
+                        self.log("loop-error", "error", error=repr(exc))
+                        delay = max(1.0, min(self.options.retry_delay, 10.0))
+                        if self.stop_event.is_set():
+                            self._abandon()
+                    if self.options.once and self._idle():
+                        break
+                    if self.stop_event.is_set() and not self._running:
+                        break
+                    self.wake.wait(delay)
+                    self.wake.clear()
+                left = self.state.one("SELECT COUNT(*) FROM jobs")
+            finally:
+                self._shutdown()  # running jobs back to the queue: the next start bakes them
+        except ClusterUnavailable as exc:
+            self.log("stop", "error", code=exc.exit_code, error=str(exc), **self.counts)
+            raise
         code = ExitCode.OK
         if self.options.once and left and left[0]:
             code = ExitCode.WRITE_FAILED  # retries pending: the next run takes them up
@@ -903,8 +943,9 @@ class Watcher:
         return self._named
 
     def _remove_staging(self, dest: Path) -> None:
-        for leftover in dest.parent.glob(f".{dest.name}.*.partial"):
-            shutil.rmtree(leftover, ignore_errors=True)
+        """Remove the staging folders beside ``dest`` that no live bake holds (a Dask task that
+        was abandoned may still be running on its worker: what it publishes is whole)."""
+        sweep_staging(dest.parent)
 
     # -- stopping -----------------------------------------------------------------------------
 

@@ -15,14 +15,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
-import numpy as np
-import OpenImageIO as oiio
 import pytest
 from satbake_cli import main
 
@@ -30,10 +27,14 @@ distributed = pytest.importorskip("distributed")  # the cluster extra; dev.txt a
 
 from satbake.errors import ExitCode  # noqa: E402
 from satbake.service import cluster  # noqa: E402
+from satbake.service.batch import Job  # noqa: E402
 from satbake.settings import Settings  # noqa: E402
 from tests.helpers import faults  # noqa: E402
-from tests.helpers.paths import shared_probes  # noqa: E402
-from tests.helpers.probes import write_image  # noqa: E402
+from tests.helpers.dask_tasks import (  # noqa: E402
+    output_tree,
+    scheduler_and_workers,
+    small_probes,
+)
 
 FLAGS = ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--outputs", "faces,sat"]
 SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
@@ -70,38 +71,10 @@ def scheduler():
 @pytest.fixture(scope="module")
 def probes(tmp_path_factory) -> list[Path]:
     """PROBES small equirect probes from the shared ones, each with its own seeded gain."""
-    folder = tmp_path_factory.mktemp("probes")
-    rng = np.random.default_rng(20261219)
-    sources = []
-    for path in shared_probes():
-        small = oiio.ImageBufAlgo.resize(oiio.ImageBuf(str(path)), roi=oiio.ROI(0, 64, 0, 32, 0, 1))
-        sources.append(small.get_pixels(oiio.FLOAT)[:, :, :3])
-    made = []
-    for i in range(PROBES):
-        gain = rng.uniform(0.25, 4.0, size=3).astype(np.float32)
-        made.append(write_image(folder / f"p{i:02d}.exr", sources[i % len(sources)] * gain))
-    return made
+    return small_probes(tmp_path_factory.mktemp("probes"), PROBES)
 
 
-def _tree(out: Path) -> dict[str, object]:
-    """Every output file's bytes, and each manifest without what depends on the run: timings,
-    the cache's bookkeeping (outcome, tables built or reused; its key is kept), the CPU device's
-    thread count.  (The slow fault's ``*.slow`` markers are never published: none is here.)"""
-    found: dict[str, object] = {}
-    for path in sorted(out.rglob("*")):
-        rel = path.relative_to(out).as_posix()
-        if rel.startswith(".") or not path.is_file():
-            continue
-        if path.name == "manifest.json":
-            manifest = json.loads(path.read_text())
-            manifest.pop("timings")
-            manifest["cache"] = {"key": manifest["cache"]["key"]}
-            manifest["backend"].pop("device")
-            manifest["backend"].pop("cached", None)  # tables from the SAT cache
-            found[rel] = manifest
-        else:
-            found[rel] = path.read_bytes()
-    return found
+_tree = output_tree  # the slow fault's ``*.slow`` markers are never published: none is here
 
 
 def _partials(out: Path) -> list[Path]:
@@ -220,28 +193,10 @@ def test_a_scheduler_that_goes_away_ends_the_batch_and_a_rerun_resumes(probes, t
     scheduler SIGKILLed mid-bake."""
     out = tmp_path / "out"
     names = [str(p) for p in probes[:8]]
-    dask = Path(sys.executable).parent / "dask"
-    info = tmp_path / "scheduler.json"
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    scheduler = subprocess.Popen(
-        [dask, "scheduler", "--port", "0", "--no-dashboard", "--scheduler-file", info], **quiet
-    )
-    workers = subprocess.Popen(
-        [dask, "worker", "--scheduler-file", info, "--nworkers", "2", "--nthreads", "1"],
-        env={**os.environ, **faults.env(slow=1.0)},  # every bake: 1 s half written
-        start_new_session=True,
-        **quiet,
-    )
-    try:
-        deadline = time.monotonic() + 30
-        while not info.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        address = json.loads(info.read_text())["address"]
-        with distributed.Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=30)
-        errors: list[BaseException] = []
+    errors: list[BaseException] = []
+    with scheduler_and_workers(tmp_path, faults.env(slow=1.0)) as (scheduler, address):
 
-        def batch() -> None:
+        def batch() -> None:  # every bake: 1 s half written
             try:
                 cluster.bake_cluster(
                     names, out, SETTINGS, address=address, cache_dir=out / ".satbake-cache"
@@ -251,16 +206,12 @@ def test_a_scheduler_that_goes_away_ends_the_batch_and_a_rerun_resumes(probes, t
 
         runner = threading.Thread(target=batch)
         runner.start()
+        deadline = time.monotonic() + 30
         while not list(out.glob(".*.partial/*.exr.slow")) and time.monotonic() < deadline:
             time.sleep(0.05)
         scheduler.kill()  # mid-bake
         runner.join(timeout=30)
         assert not runner.is_alive()
-    finally:
-        scheduler.kill()
-        os.killpg(workers.pid, signal.SIGKILL)
-        scheduler.wait()
-        workers.wait()
     assert len(errors) == 1 and isinstance(errors[0], cluster.ClusterUnavailable), errors
     assert errors[0].exit_code == ExitCode.NO_BACKEND
     assert str(errors[0]).startswith("the Dask scheduler went away (") and "\n" not in str(
@@ -369,3 +320,101 @@ def test_cluster_from_the_environment_and_a_bad_one_named():
     assert config.options.cluster == "tcp://farm:8786"
     with pytest.raises(SettingsError, match="'farm:8786': expected tcp://HOST:PORT"):
         load_config(env={"SATBAKE_CLUSTER": "farm:8786"}, discover=False)
+
+
+def _annotations(dask_scheduler, prefix: str) -> dict[str, tuple[dict | None, tuple]]:
+    """On the scheduler: each held task of ``prefix``'s (resource restrictions, priority)."""
+    return {
+        str(key): (ts.resource_restrictions, ts.priority)
+        for key, ts in dask_scheduler.tasks.items()
+        if str(key).startswith(prefix)
+    }
+
+
+def _submit_three(client, backend: str) -> tuple[cluster.ClusterPool, dict]:
+    """Three jobs of missing probes (each fails at once as bad input) with estimates 0.5, 3 and
+    0.1 GB; returns the pool and the tasks' annotations as the scheduler holds them."""
+    pool = cluster.ClusterPool(client, Settings(backend=backend), prefix="satbake-annotations")
+    for i, estimate in enumerate((500_000_000, 3_000_000_000, 100_000_000)):
+        job = Job(f"/nonexistent/a{i}.exr", f"/nonexistent/out/a{i}", Settings(backend=backend))
+        pool.submit(job, estimate)
+    deadline = time.monotonic() + 10  # submissions travel on the batched stream, rpc apart
+    seen: dict = {}
+    while len(seen) < 3 and time.monotonic() < deadline:
+        seen = client.run_on_scheduler(_annotations, prefix=pool._prefix)  # futures held: kept
+        time.sleep(0.01)
+    return pool, {int(key.rsplit("-", 1)[1]): value for key, value in seen.items()}
+
+
+def test_tasks_carry_priority_memory_and_gpu_where_the_workers_declare_them(scheduler):
+    """Priority by input order; MEMORY (capped at the workers' 1 GB) and GPU only on a cluster
+    whose workers declare them; on one that declares none, no resource, and the tasks run."""
+    declared = distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        silence_logs=50,
+        resources={"MEMORY": 1e9, "GPU": 1},
+    )
+    with declared, distributed.Client(declared, set_as_default=False) as client:
+        for backend, gpu in (("gl", {"GPU": 1}), ("cl", {"GPU": 1}), ("auto", {})):
+            pool, seen = _submit_three(client, backend)
+            assert sorted(seen) == [0, 1, 2]
+            assert [seen[i][0] for i in range(3)] == [
+                {**gpu, "MEMORY": 500_000_000},
+                {**gpu, "MEMORY": 1_000_000_000},  # larger than any worker: capped, still runs
+                {**gpu, "MEMORY": 100_000_000},
+            ], backend
+            # TaskState.priority is (-priority, generation, graph order): the first input first.
+            assert [seen[i][1][0] for i in range(3)] == [0, 1, 2]
+            pool.terminate()
+    with distributed.Client(scheduler, set_as_default=False) as client:  # declares nothing
+        pool, seen = _submit_three(client, "gl")
+        assert [seen[i][0] for i in range(3)] == [None, None, None]  # no GPU asked: no hang
+        assert [seen[i][1][0] for i in range(3)] == [0, 1, 2]
+        results = []
+        deadline = time.monotonic() + 30
+        while pool.busy and time.monotonic() < deadline:
+            results.extend(pool.poll(timeout=1.0))
+        assert sorted(r.exit_code for r in results) == [ExitCode.BAD_INPUT] * 3
+        pool.close()
+
+
+def test_task_resources_follow_what_the_workers_declare():
+    def workers(*declared: dict) -> dict:
+        return {f"tcp://w{i}": {"resources": r, "nthreads": 1} for i, r in enumerate(declared)}
+
+    est = 3_000_000_000
+    assert cluster.task_resources({}, est, gpu=True) == {}  # no worker yet: whatever comes
+    assert cluster.task_resources(workers({}, {}), est, gpu=True) == {}
+    assert cluster.task_resources(workers({"MEMORY": 8e9}, {"MEMORY": 2e9}), est, gpu=False) == {
+        "MEMORY": est
+    }
+    assert cluster.task_resources(workers({"MEMORY": 1e9}, {"MEMORY": 2e9}), est, False) == {
+        "MEMORY": 2_000_000_000  # the largest worker's: a big probe runs alone there
+    }
+    assert cluster.task_resources(workers({"MEMORY": 8e9}, {}), est, gpu=False) == {}  # not all
+    # GPU: only where some worker declares one; MEMORY then from those workers alone.
+    gpu_and_cpu = workers({"GPU": 1, "MEMORY": 2e9}, {"MEMORY": 64e9})
+    assert cluster.task_resources(gpu_and_cpu, est, gpu=True) == {"GPU": 1, "MEMORY": 2e9}
+    assert cluster.task_resources(gpu_and_cpu, est, gpu=False) == {"MEMORY": est}
+    assert cluster.task_resources(workers({"GPU": 1}, {"MEMORY": 8e9}), est, True) == {"GPU": 1}
+
+
+def test_jobs_with_cluster_is_a_usage_error_naming_both(tmp_path, capsys, monkeypatch):
+    code = main(["bake", "x.exr", "-o", str(tmp_path / "o"), "--cluster", "local:2", "-j", "2"])
+    err = capsys.readouterr().err
+    assert code == ExitCode.USAGE == 2
+    assert err.count("\n") == 1 and "--jobs" in err and "--cluster" in err
+    assert not (tmp_path / "o").exists()  # refused before anything started
+    # jobs from a config file is the default of local runs: a cluster bake leaves it unused
+    # (here it gets as far as the unreachable scheduler: exit 4, not 2).
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT", 0.5)
+    (tmp_path / "satbake.toml").write_text('[pipeline]\njobs = 3\ncluster = "tcp://127.0.0.1:9"\n')
+    config = ["--config", str(tmp_path / "satbake.toml")]
+    code = main(["bake", "x.exr", "-o", str(tmp_path / "o"), *config])
+    assert code == ExitCode.NO_BACKEND, capsys.readouterr().err
+    capsys.readouterr()
+    code = main(["bake", "x.exr", "-o", str(tmp_path / "o"), *config, "--jobs", "2"])
+    assert code == ExitCode.USAGE and "(tcp://127.0.0.1:9)" in capsys.readouterr().err

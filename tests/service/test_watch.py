@@ -49,21 +49,7 @@ BASE_ARGS = [
     "faces,sat",
     "--no-config",
 ]
-TEST_TIMEOUT = 90  # seconds, per test (SIGALRM): a hung daemon fails the test, not CI
-
-
-@pytest.fixture(autouse=True)
-def _deadline():
-    """Per-test timeout without pytest-timeout: SIGALRM raises in the test's main thread."""
-
-    def expired(signum, frame):
-        raise TimeoutError(f"test exceeded {TEST_TIMEOUT} s")
-
-    previous = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(TEST_TIMEOUT)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, previous)
+pytestmark = pytest.mark.usefixtures("daemon_deadline")  # tests/service/conftest.py
 
 
 # --- helpers -------------------------------------------------------------------------------------
