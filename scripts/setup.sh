@@ -5,7 +5,9 @@
 #                                  the system packages of requirements/apt.txt, the npm readers
 #   bash scripts/setup.sh --cluster  the users' install plus Dask distributed (satbake[cluster],
 #                                  requirements/cluster.txt): satbake bake --cluster
-# Every Python package comes from requirements/{user,dev,cluster}.txt with its hash (pip --require-hashes),
+#   bash scripts/setup.sh --usd    the users' install plus Pixar's usd-core (satbake[usd],
+#                                  requirements/usd.txt): satbake bake --scene stage.usd
+# Every Python package comes from requirements/{user,dev,cluster,usd}.txt with its hash (pip --require-hashes),
 # so a newer release of any of them changes nothing until `bash scripts/lock.sh` is committed.
 # Building satbake's compiled kernels needs a C++17 compiler (g++ or clang++); everything else
 # the build uses (CMake, Ninja, scikit-build-core, nanobind) comes from the lock.
@@ -16,6 +18,7 @@ cd "$(dirname "$0")/.."
 mode=user
 [ "${1:-}" = "--dev" ] && mode=dev
 [ "${1:-}" = "--cluster" ] && mode=cluster
+[ "${1:-}" = "--usd" ] && mode=usd
 PYTHON=${PYTHON:-python3}
 VENV=${SATBAKE_VENV:-.venv}
 say() { echo "setup: $*" >&2; }
@@ -61,7 +64,7 @@ fingerprint() {  # fingerprint MODE: what a venv set up in MODE was made from
 }
 want=$(fingerprint "$mode")
 have=$(cat "$stamp" 2>/dev/null || true)
-# A current developers' venv holds everything the users' (and the cluster) install does: keep it.
+# A current developers' venv holds everything the users' (and the cluster, usd) install does: keep it.
 [ "$mode" != dev ] && [ "$have" = "$(fingerprint dev)" ] && want=$have
 if [ ! -x "$VENV/bin/python" ] || [ "$have" != "$want" ]; then
   [ -x "$VENV/bin/python" ] || "$PYTHON" -m venv "$VENV"

@@ -84,6 +84,17 @@ def test_the_cluster_lock_is_the_users_plus_dask_at_the_developers_versions():
     assert "distributed" in cluster and "distributed" not in user  # users' default stays lean
 
 
+def test_the_usd_lock_is_the_users_plus_usd_core_at_the_developers_version():
+    """usd.txt (satbake[usd], setup.sh --usd) likewise: user.txt's versions, and usd-core at the
+    version the developers test with; no index of its own."""
+    user, dev, usd = pins("user.txt"), pins("dev.txt"), pins("usd.txt")
+    assert {name: usd.get(name) for name in user} == user
+    assert {name: dev.get(name) for name in usd} == usd
+    assert "usd-core" in usd and "usd-core" in dev and "usd-core" not in user
+    text = (REQUIREMENTS / "usd.txt").read_text()
+    assert not re.search(r"https?://|--index-url|--extra-index-url|--find-links", text)
+
+
 def test_build_requirements_are_the_locked_ones():
     """pyproject's [build-system] requires pins exact versions, the ones the lock installs for
     the no-isolation builds of scripts/setup.sh, wheel_check.sh and bench/first_run.py."""

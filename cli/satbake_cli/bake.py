@@ -3,7 +3,8 @@
 PROBE may be a file, a folder (its probe files) or a glob.  Probes bake in parallel (``--jobs``)
 within the ``--max-memory`` budget, through the content cache (``OUT/.satbake-cache``: an
 unchanged probe is not baked again; ``--force`` rebuilds).  ``--scene`` skips what a glTF scene
-does not use.  Settings come from satbake.toml / [tool.satbake], SATBAKE_* variables and flags.
+or a USD stage does not use; with a USD stage and no PROBE, its dome lights are the probes.
+Settings come from satbake.toml / [tool.satbake], SATBAKE_* variables and flags.
 ``--cluster ADDRESS`` bakes each probe as a task on Dask distributed instead (docs/distributed.md;
 not with ``--jobs``: the workers' threads are the parallelism).
 A failing probe never stops the others; each failure is reported on stderr (and in the ``--json``
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
 
     from satbake.config import Config
     from satbake.pipeline.scene import SceneNeeds
+    from satbake.pipeline.usd_scene import StageAnalysis
     from satbake.service.batch import BakeResult
 
 Item = TypeVar("Item", int, float)
@@ -84,6 +86,13 @@ def _bytes(text: str) -> int:
         return parse_size(text)
     except SettingsError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _out_arg(text: str) -> Path | str:
+    """``-o``: a folder, or an fsspec URL kept as typed (``Path`` would fold its ``//``)."""
+    from satbake.service.stores import is_url  # lazy: start-up (see the top)
+
+    return text if is_url(text) else Path(text)
 
 
 def add_settings_arguments(p: argparse.ArgumentParser) -> None:
@@ -240,9 +249,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         epilog=EXIT_CODES_HELP,
     )
     p.add_argument(
-        "probes", nargs="+", metavar="PROBE", help="probe files, folders or globs ('**' recurses)"
+        "probes",
+        nargs="*",
+        metavar="PROBE",
+        help="probe files, folders or globs ('**' recurses); none: a USD --scene's dome lights",
     )
-    p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    p.add_argument(
+        "-o", "--out", type=_out_arg, required=True, help="output folder, or an fsspec URL"
+    )
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     add_settings_arguments(p)  # first: a --roughness there wins over add_skip_arguments' one
@@ -281,7 +295,19 @@ def add_skip_arguments(p: argparse.ArgumentParser) -> None:
     """``--scene``, ``--no-diffuse`` and ``--roughness`` (satbake.pipeline.scene)."""
     skip = p.add_argument_group("skipping work a scene does not need")
     skip.add_argument(
-        "--scene", type=Path, metavar="FILE", help=".gltf/.glb: bake only what its materials use"
+        "--scene",
+        type=Path,
+        metavar="FILE",
+        help=".gltf/.glb or .usd/.usda/.usdc/.usdz: bake only what its materials use (a USD "
+        "stage's dome lights are the probes when none is given; needs satbake[usd])",
+    )
+    skip.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="SET=VALUE",
+        help="USD --scene: select VALUE of the variant set SET on every prim that has it "
+        "(repeatable)",
     )
     skip.add_argument(
         "--no-diffuse", action="store_true", help="skip diffuse irradiance outputs (irradiance, sh)"
@@ -313,18 +339,79 @@ def needs_from_args(args: argparse.Namespace, max_memory: int | None = None) -> 
     from satbake.pipeline.scene import analyse_scene, explicit_needs  # lazy: start-up
 
     scene = getattr(args, "scene", None)
-    needs = analyse_scene(scene, max_memory=max_memory) if scene else None
+    if scene and _is_usd(scene):
+        needs: SceneNeeds | None = stage_from_args(args, max_memory).needs
+    else:
+        needs = analyse_scene(scene, max_memory=max_memory) if scene else None
     flags = explicit_needs(no_diffuse=getattr(args, "no_diffuse", False))
     if needs is not None and flags is not None:
         return needs.combine(flags)
     return needs or flags
 
 
+def _is_usd(path: Path) -> bool:
+    return path.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz")  # = usd_scene.USD_SUFFIXES
+
+
+def stage_from_args(args: argparse.Namespace, max_memory: int | None = None) -> StageAnalysis:
+    """The :class:`satbake.pipeline.usd_scene.StageAnalysis` of a USD ``--scene`` (with
+    ``--variant``), read once per command."""
+    cached = getattr(args, "_stage", None)
+    if cached is not None:
+        return cached
+    from satbake.pipeline.usd_scene import analyse_stage, parse_variants  # lazy: pxr
+
+    stage = analyse_stage(args.scene, variants=parse_variants(args.variant), max_memory=max_memory)
+    args._stage = stage
+    return stage
+
+
+def _batches(
+    args: argparse.Namespace, settings: Settings, needs: SceneNeeds | None
+) -> list[tuple[list[str], Path, Settings, SceneNeeds | None]]:
+    """(probes, OUT, settings, needs) of each batch: the command line's probes in one, or, with
+    a USD stage and no PROBE, one per distinct dome-light probe (its projection and rotation)."""
+    from satbake.pipeline.scene import SceneError, explicit_needs
+
+    scene: Path | None = getattr(args, "scene", None)
+    usd = scene is not None and _is_usd(scene)
+    if getattr(args, "variant", None) and not usd:
+        raise SettingsError("--variant needs a USD --scene (.usd, .usda, .usdc, .usdz)")
+    if args.probes:
+        if usd and stage_from_args(args).probes and not args.quiet:
+            print(
+                f"satbake: note: {scene}: probes were given; its dome lights are not baked",
+                file=sys.stderr,
+            )
+        return [(list(args.probes), args.out, settings, needs)]
+    if not usd:
+        raise SettingsError("no PROBE given (only a USD --scene's dome lights can stand in)")
+    stage = stage_from_args(args)
+    if stage.problems:
+        raise SceneError(f"{scene}: {stage.problems[0]}")
+    if not stage.probes:
+        raise SceneError(f"{scene}: no dome light with a texture, and no PROBE given")
+    flags = explicit_needs(no_diffuse=getattr(args, "no_diffuse", False))
+    batches: list[tuple[list[str], Path, Settings, SceneNeeds | None]] = []
+    seen: set[str] = set()
+    for probe in stage.probes:
+        own = stage.needs_for(probe)
+        out: Path = args.out
+        if probe.texture in seen:  # the same file turned another way: beside, not over, it
+            out = args.out / probe.prims[0].strip("/").replace("/", "_")
+        seen.add(probe.texture)
+        batch_needs = own.combine(flags) if flags is not None else own
+        batches.append(
+            ([probe.texture], out, settings.replace(**probe.settings_changes()), batch_needs)
+        )
+    return batches
+
+
 def run(args: argparse.Namespace) -> int:
     # lazy: start-up (see the top of this module)
     from satbake.config import CACHE_DIRNAME
     from satbake.formats.atomic import check_not_watched
-    from satbake.service import batch, naming
+    from satbake.service import batch, naming, stores
     from satbake.service.cluster import bake_cluster
 
     config = config_from_args(
@@ -336,16 +423,28 @@ def run(args: argparse.Namespace) -> int:
     if needs is not None and not args.quiet:
         for note in needs.notes:  # a texture not read and why, a material library...
             print(f"satbake: note: {args.scene}: {note}", file=sys.stderr)
-    check_not_watched(args.out)  # exit 7: never replace a running daemon's results
-    probes, unmatched = batch.expand_inputs(args.probes)
-    cache_dir = None
-    if options.cache:
+    batches = _batches(args, settings, needs)
+    store = stores.uses_store(args.probes or [], args.out)  # URLs (docs/distributed.md)
+    if not stores.is_url(args.out):
+        check_not_watched(args.out)  # exit 7: never replace a running daemon's results
+    cache_dir: Path | str | None = None
+    if store:
+        cache_dir = stores.cache_location(args.out, options.cache_dir, options.cache)
+    elif options.cache:
         cache_dir = Path(options.cache_dir) if options.cache_dir else args.out / CACHE_DIRNAME
-    probes, own = batch.outside_outputs(probes, args.out, cache_dir)
-    if not args.quiet:
-        for probe in own:
-            print(f"satbake: note: {probe}: skipped, inside OUT or its cache", file=sys.stderr)
-    progress = _Progress(len(probes), enabled=not args.quiet and sys.stderr.isatty())
+    unmatched: list[str] = []
+    planned = []
+    for inputs, out, batch_settings, batch_needs in batches:
+        probes, missing = (stores.expand_inputs if store else batch.expand_inputs)(inputs)
+        unmatched += missing
+        outside = stores.outside_outputs if store else batch.outside_outputs
+        probes, own = outside(probes, out, cache_dir)
+        if not args.quiet:
+            for probe in own:
+                print(f"satbake: note: {probe}: skipped, inside OUT or its cache", file=sys.stderr)
+        planned.append((probes, out, batch_settings, batch_needs))
+    total = sum(len(p[0]) for p in planned)
+    progress = _Progress(total, enabled=not args.quiet and sys.stderr.isatty())
 
     def report(result: BakeResult) -> None:
         progress.advance()
@@ -361,7 +460,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"satbake: error: {pattern}: no probe file matches", file=sys.stderr)
     renamed = {
         n.probe: n.renamed
-        for n in naming.plan(probes, naming.reserved_in(args.out, cache_dir))
+        for probes, out, _, _ in planned
+        for n in naming.plan(probes, naming.reserved_in(out, cache_dir))
         if n.renamed
     }
     if not args.quiet:
@@ -372,19 +472,21 @@ def run(args: argparse.Namespace) -> int:
     bake_batch = (
         partial(bake_cluster, address=options.cluster, info=cluster)
         if options.cluster
-        else partial(batch.bake_many, jobs=options.jobs)
+        else partial(stores.bake_in_process if store else batch.bake_many, jobs=options.jobs)
     )
+    results: list[BakeResult] = []
     try:
-        results = bake_batch(
-            probes,
-            args.out,
-            settings,
-            cache_dir=cache_dir,
-            force=args.force,
-            needs=needs,
-            on_result=report,
-            log_level=logging.ERROR if args.quiet else logging.WARNING,
-        )
+        for probes, out, batch_settings, batch_needs in planned:
+            results += bake_batch(
+                probes,
+                out,
+                batch_settings,
+                cache_dir=cache_dir,
+                force=args.force,
+                needs=batch_needs,
+                on_result=report,
+                log_level=logging.ERROR if args.quiet else logging.WARNING,
+            )
     finally:
         progress.stop()
     entries = [
@@ -414,11 +516,16 @@ def run(args: argparse.Namespace) -> int:
                 **{kind: outcomes.count(kind) for kind in ("baked", "reused", "unchanged")},
                 "renamed": sum(1 for e in entries if "renamed" in e),
                 "seconds": round(time.perf_counter() - start, 3),
-                "jobs": cluster.get("threads") or options.jobs or batch.default_jobs(len(probes)),
+                "jobs": cluster.get("threads") or options.jobs or batch.default_jobs(total),
                 **({"cluster": options.cluster, **cluster} if options.cluster else {}),
                 "cache_dir": None if cache_dir is None else str(cache_dir),
             },
             "scene": None if needs is None else needs.summary(),
+            **(
+                {"stage": args._stage.summary()}
+                if getattr(args, "_stage", None) is not None
+                else {}
+            ),
         }
         print(json.dumps(summary, indent=2))
     return code

@@ -1,8 +1,11 @@
-"""Scene analysis: which parts of a bake a glTF scene actually uses (``--scene FILE``).
+"""Scene analysis: which parts of a bake a scene actually uses (``--scene FILE``).
 
 :func:`analyse_scene` reads a ``.gltf`` / ``.glb`` with pygltflib and returns a
 :class:`SceneNeeds`; :meth:`SceneNeeds.apply` narrows a :class:`~satbake.settings.Settings` to
-that and lists every thing left out, with the reason, for the manifest's ``skipped``.
+that and lists every thing left out, with the reason, for the manifest's ``skipped``.  A USD
+stage is read by :mod:`satbake.pipeline.usd_scene` into the same :class:`MaterialUse` records;
+this module keeps the rules for both (:func:`needs_from_materials`, :func:`plan`) and the one
+confined, capped texture reader (:class:`TextureFiles`).
 
 Rules (``docs/pipeline.md`` "Skipping what a scene does not need"):
 
@@ -37,7 +40,7 @@ import stat
 import tempfile
 import urllib.parse
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +52,10 @@ __all__ = [
     "MaterialUse",
     "SceneError",
     "SceneNeeds",
+    "TextureFiles",
     "analyse_scene",
     "levels_needed",
+    "needs_from_materials",
 ]
 
 DIFFUSE_OUTPUTS = ("irradiance", "sh")
@@ -92,13 +97,18 @@ class MaterialUse:
     metallic: tuple[float, float]
     unlit: bool = False
     notes: tuple[str, ...] = ()
+    prims: tuple[str, ...] = ()  # USD: the geometry prims bound to it (glTF: none recorded)
 
     @property
     def diffuse(self) -> bool:
         return not self.unlit and self.metallic[0] < METAL
 
+    @property
+    def label(self) -> str:
+        return self.name or ("default material" if self.index is None else f"#{self.index}")
+
     def describe(self) -> str:
-        label = self.name or ("default material" if self.index is None else f"#{self.index}")
+        label = self.label
         if self.unlit:
             return f"{label}: unlit"
         ranges = ", ".join(_range_text(r) for r in self.roughness)
@@ -115,6 +125,8 @@ class SceneNeeds:
     materials: tuple[MaterialUse, ...] = ()
     notes: tuple[str, ...] = ()
     diffuse_reason: str = ""
+    #: Extra JSON entries of :meth:`summary` (USD: ``stage``, ``variants``, ``dome_lights``).
+    details: dict[str, Any] | None = field(default=None, compare=False)
 
     def combine(self, other: SceneNeeds) -> SceneNeeds:
         """Both constraints: the first roughness constraint given, diffuse only if both need it."""
@@ -129,6 +141,7 @@ class SceneNeeds:
             self.materials + other.materials,
             self.notes + other.notes,
             reason,
+            {**(self.details or {}), **(other.details or {})} or None,
         )
 
     def summary(self) -> dict[str, Any]:
@@ -139,6 +152,7 @@ class SceneNeeds:
             "diffuse": self.diffuse,
             "materials": [m.describe() for m in self.materials],
             "notes": list(self.notes),
+            **(self.details or {}),
         }
 
     def apply(self, settings: Settings) -> tuple[Settings, list[dict[str, Any]]]:
@@ -269,7 +283,38 @@ def decision(settings: Settings, needs: SceneNeeds) -> dict[str, Any]:
         info["chain_levels"] = levels
         info["orders_read_by_chain"] = sorted(read)
     info["outputs"] = list(settings.outputs)
+    if needs.materials:
+        info["requested_by"] = requested_by(settings, needs)
     return info
+
+
+_PRIMS_LISTED = 20  # prims named per material in ``requested_by``; the rest are counted
+
+
+def _who(material: MaterialUse) -> list[str]:
+    label = material.label
+    if not material.prims:
+        return [label]
+    named = [f"{label} ({p})" for p in material.prims[:_PRIMS_LISTED]]
+    more = len(material.prims) - _PRIMS_LISTED
+    return named + ([f"{label} (and {more} more prims)"] if more > 0 else [])
+
+
+def requested_by(settings: Settings, needs: SceneNeeds) -> dict[str, list[str]]:
+    """{output: the materials (and, for USD, the prims bound to them) that ask for it}: each
+    kept chain level by the materials whose roughness range keeps it, ``irradiance`` / ``sh`` by
+    the materials with a diffuse lobe."""
+    asked: dict[str, list[str]] = {}
+    lit = [m for m in needs.materials if not m.unlit]
+    if CHAIN_OUTPUT in settings.outputs:
+        levels = chain_levels(settings)
+        for material in lit:
+            for level in levels_needed(levels, material.roughness):
+                asked.setdefault(f"chain level roughness {level:g}", []).extend(_who(material))
+    for kind in DIFFUSE_OUTPUTS:
+        if kind in settings.outputs:
+            asked[kind] = [who for m in lit if m.diffuse for who in _who(m)]
+    return asked
 
 
 def explicit_needs(*, no_diffuse: bool = False) -> SceneNeeds | None:
@@ -320,22 +365,34 @@ def analyse_scene(path: str | os.PathLike[str], *, max_memory: int | None = None
         except _Malformed as exc:
             label = getattr(material, "name", "") or f"material {index}"
             raise SceneError(f"{path}: {label}: malformed: {exc}") from None
+    return needs_from_materials(path.name, materials, notes)
+
+
+def needs_from_materials(
+    source: str,
+    materials: Sequence[MaterialUse],
+    notes: Sequence[str] = (),
+    details: dict[str, Any] | None = None,
+) -> SceneNeeds:
+    """The one decision of every scene format: the roughness ranges of the lit materials, and
+    diffuse lighting when any lit material is not fully metallic (the module rules)."""
     lit = [m for m in materials if not m.unlit]
     ranges = tuple(sorted({r for m in lit for r in m.roughness}))
     diffuse_users = [m for m in lit if m.diffuse]
     if diffuse_users:
         reason = ""
     elif lit:
-        reason = f"{path.name}: every material is fully metallic (metallic = 1)"
+        reason = f"{source}: every material is fully metallic (metallic = 1)"
     else:
-        reason = f"{path.name}: no lit material"
+        reason = f"{source}: no lit material"
     return SceneNeeds(
-        source=path.name,
+        source=source,
         roughness=ranges,
         diffuse=bool(diffuse_users),
         materials=tuple(materials),
         notes=tuple(notes) + tuple(n for m in materials for n in m.notes),
         diffuse_reason=reason,
+        details=details,
     )
 
 
@@ -454,14 +511,68 @@ def _material_use(
     )
 
 
+class TextureFiles:
+    """Texture files of a scene, read only inside ``folder`` (symlinks resolved), only regular
+    files, opened non-blocking, and only within ``cap`` bytes encoded and decoded (the module
+    rules; ``docs/pipeline.md``).  The glTF reader and :mod:`satbake.pipeline.usd_scene` share it.
+    """
+
+    def __init__(self, folder: Path, cap: int | None = None) -> None:
+        self.folder = folder
+        self.root = folder.resolve()
+        self.cap = texture_cap() if cap is None else cap
+        self._ranges: dict[tuple[str, tuple[int, ...]], Any] = {}
+
+    def file_ranges(
+        self, file: str | os.PathLike[str], channels: tuple[int, ...]
+    ) -> tuple[list[tuple[float, float]] | None, str]:
+        """([(min, max)] per channel of the file, "") or (None, why it was not read)."""
+        key = (os.fspath(file), channels)
+        if key not in self._ranges:
+            try:
+                data = self.file_bytes(os.fspath(file))
+            except _NotRead as exc:
+                self._ranges[key] = (None, f"{file} not read: {exc}")
+            except (OSError, ValueError) as exc:
+                self._ranges[key] = (None, f"{file} unreadable ({exc})")
+            else:
+                ranges, problem = _pixel_ranges(data, Path(file).suffix, channels, self.cap)
+                self._ranges[key] = (ranges, f"{file} {problem}" if problem else "")
+        result: tuple[list[tuple[float, float]] | None, str] = self._ranges[key]
+        return result
+
+    def file_bytes(self, uri: str) -> bytes:
+        """A file URI's bytes (relative to ``folder``, or absolute): inside the folder, a regular
+        file, within the cap."""
+        target = (self.folder / urllib.parse.unquote(uri)).resolve()
+        if not target.is_relative_to(self.root):
+            raise _NotRead(f"outside the scene's folder {self.root} (resolves to {target})")
+        _regular(os.stat(target).st_mode)
+        flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+        fd = os.open(target, flags | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as handle:
+            info = os.fstat(handle.fileno())
+            _regular(info.st_mode)
+            if info.st_size > self.cap:
+                raise _NotRead(
+                    f"file of {_size(info.st_size)} is over the texture cap "
+                    f"{_size(self.cap)} (max_memory / {TEXTURE_BUDGET_FRACTION})"
+                )
+            data = handle.read(self.cap + 1)
+        if len(data) > self.cap:
+            raise _NotRead(f"file is over the texture cap {_size(self.cap)}")
+        return data
+
+
 class _ImageReader:
     """Texture bytes of a glTF (file URI, data URI or buffer view), read with OpenImageIO."""
 
     def __init__(self, gltf: Any, path: Path, cap: int | None = None) -> None:
         self.gltf = gltf
-        self.folder = path.parent
-        self.root = self.folder.resolve()
-        self.cap = texture_cap() if cap is None else cap
+        self.files = TextureFiles(path.parent, cap)
+        self.folder = self.files.folder
+        self.root = self.files.root
+        self.cap = self.files.cap
         self._cache: dict[tuple[int, tuple[int, ...]], Any] = {}
 
     def channel_ranges(
@@ -534,24 +645,7 @@ class _ImageReader:
 
     def _file_bytes(self, uri: str) -> bytes:
         """A file URI's bytes: inside the scene's folder, a regular file, within the cap."""
-        target = (self.folder / urllib.parse.unquote(uri)).resolve()
-        if not target.is_relative_to(self.root):
-            raise _NotRead(f"outside the scene's folder {self.root} (resolves to {target})")
-        _regular(os.stat(target).st_mode)
-        flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
-        fd = os.open(target, flags | getattr(os, "O_CLOEXEC", 0))
-        with os.fdopen(fd, "rb") as handle:
-            info = os.fstat(handle.fileno())
-            _regular(info.st_mode)
-            if info.st_size > self.cap:
-                raise _NotRead(
-                    f"file of {_size(info.st_size)} is over the texture cap "
-                    f"{_size(self.cap)} (max_memory / {TEXTURE_BUDGET_FRACTION})"
-                )
-            data = handle.read(self.cap + 1)
-        if len(data) > self.cap:
-            raise _NotRead(f"file is over the texture cap {_size(self.cap)}")
-        return data
+        return self.files.file_bytes(uri)
 
 
 def _regular(mode: int) -> None:

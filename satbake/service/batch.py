@@ -138,7 +138,11 @@ class BakeResult:
         if self.ok:
             data.update(
                 out=self.out,
-                manifest=str(Path(self.out) / "manifest.json"),
+                manifest=(  # OUT on a store: a URL, which Path would mangle
+                    f"{self.out}/manifest.json"
+                    if "://" in self.out
+                    else str(Path(self.out) / "manifest.json")
+                ),
                 outcome=self.outcome,
                 backend=self.backend,
                 skipped=self.skipped,
@@ -244,7 +248,11 @@ def _texel_angle(width: int, height: int) -> float:
     return math.pi / (2 * max(face, 1))
 
 
-def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
+def estimate_memory(
+    probe: str | os.PathLike[str],
+    settings: Settings,
+    size: tuple[int, int] | None = None,
+) -> int:
     """Peak bytes one bake of ``probe`` is expected to need, from its header only.
 
     Source pixels (float32, twice: read + colour conversion), the padded faces, the float64
@@ -253,13 +261,15 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
     resampling plans a worker keeps (:data:`WORKER_PLAN_CACHE_MIB`).  The header is
     parsed here in Python (:func:`image_size`), never by a native library in the calling process,
     so a malicious file cannot crash the scheduler; an unknown header gives the baseline.
+    ``size`` (width, height), when given, stands for the header (a probe on a store:
+    ``satbake.service.stores`` reads its header through fsspec).
     """
     path = os.fspath(probe).replace("{face}", "px")
-    width, height = image_size(path) or (0, 0)
+    width, height = (image_size(path) if size is None else size) or (0, 0)
     if not width:
         return BASELINE_BYTES
-    size, padding, _ = face_layout(settings, _texel_angle(width, height))
-    texels = (size + 2 * padding) ** 2
+    face, padding, _ = face_layout(settings, _texel_angle(width, height))
+    texels = (face + 2 * padding) ** 2
     files = 6 if "{face}" in os.fspath(probe) else 1
     source = files * width * height * 3 * 4 * 2
     faces = 2 * texels * 3 * 4 * 2
@@ -275,8 +285,11 @@ def estimate_memory(probe: str | os.PathLike[str], settings: Settings) -> int:
 def image_size(path: str | os.PathLike[str]) -> tuple[int, int] | None:
     """(width, height) from the header of an OpenEXR, Radiance HDR, PFM or PNG file, or None."""
     head = read_head(path, 1 << 16)
-    if head is None:
-        return None
+    return None if head is None else head_size(head)
+
+
+def head_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from the first bytes of an image file (:func:`image_size`), or None."""
     try:
         if head[:4] == b"\x76\x2f\x31\x01":  # OpenEXR: attributes until an empty name
             at = 8
@@ -334,32 +347,60 @@ def read_head(path: str | os.PathLike[str], size: int) -> bytes | None:
 
 def run_job(job: Job) -> BakeResult:
     """Bake one job; never raises (errors become a failed :class:`BakeResult`)."""
+    start = time.perf_counter()
+    estimate = estimate_memory(job.probe, job.settings)
+    return job_result(job, start, lambda: estimate, lambda: bake_job(job))
+
+
+def bake_job(job: Job, probe: str | None = None) -> dict[str, Any]:
+    """:func:`satbake.pipeline.flow.bake` of ``job`` (of the file ``probe`` in its place, e.g. a
+    store job's local copy); returns the manifest."""
     # Imported here: the pipeline loads numpy and the compiled stages, which the parent of a
     # batch of worker processes never needs (it schedules from the probes' headers).
     from satbake.pipeline.flow import bake
 
-    start = time.perf_counter()
-    estimate = estimate_memory(job.probe, job.settings)
+    return bake(
+        job.probe if probe is None else probe,
+        job.out,
+        settings=job.settings,
+        cache=job.cache_dir,
+        force=job.force,
+        needs=job.needs,
+        input_name=job.input_name if probe is None else (job.input_name or job.probe),
+    )
+
+
+def job_result(
+    job: Job,
+    start: float,
+    estimate: Callable[[], int],
+    make: Callable[[], dict[str, Any]],
+    name_in_errors: Callable[[str], str] = lambda text: text,
+) -> BakeResult:
+    """The :class:`BakeResult` of ``make()`` (a bake returning its manifest); never raises.
+
+    A :class:`~satbake.errors.SatbakeError` keeps its exit code and line, running out of memory
+    and a bug (with its traceback) are internal errors; ``name_in_errors`` rewrites an error's
+    text (a store job names the URL, not the worker's local copy); ``estimate()`` is read after
+    ``make`` ran or failed (a store job knows it only once its probe is fetched).
+    """
 
     def failed(exit_code: int, error: str, error_kind: str) -> BakeResult:
         return BakeResult.failure(
-            job, exit_code, error, error_kind, time.perf_counter() - start, estimate
+            job,
+            exit_code,
+            name_in_errors(error),
+            error_kind,
+            time.perf_counter() - start,
+            estimate(),
         )
 
     try:
-        manifest = bake(
-            job.probe,
-            job.out,
-            settings=job.settings,
-            cache=job.cache_dir,
-            force=job.force,
-            needs=job.needs,
-            input_name=job.input_name,
-        )
+        manifest = make()
     except SatbakeError as exc:
         return failed(exc.exit_code, str(exc), type(exc).__name__)
     except MemoryError:
-        message = f"{job.probe}: out of memory (estimate {estimate >> 20} MiB)"
+        message = f"{job.probe}: out of memory (estimate {estimate() >> 20} MiB)"
         return failed(ExitCode.INTERNAL, message, "MemoryError")
     except Exception as exc:  # a bug: report it with its traceback, keep going
         detail = "".join(traceback.format_exception(exc)).rstrip()
@@ -374,7 +415,7 @@ def run_job(job: Job) -> BakeResult:
         outcome=manifest.get("cache", {}).get("outcome", "baked"),
         backend=manifest.get("backend", {}).get("name", ""),
         skipped=list(manifest.get("skipped", [])),
-        memory_estimate=estimate,
+        memory_estimate=estimate(),
         tag=job.tag,
     )
 

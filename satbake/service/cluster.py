@@ -5,7 +5,10 @@ Each probe is one Dask task that runs :func:`satbake.service.batch.run_job`, the
 of the local batch, on a worker; the worker publishes its result into OUT by the same staged
 atomic rename (``satbake.formats.atomic.staged_directory``) and through the same content cache,
 so OUT and the cache folder must be paths that every worker sees, as they are on this machine (a
-shared file system: NFS, Lustre, GPFS; docs/distributed.md).  Results come back as
+shared file system: NFS, Lustre, GPFS; docs/distributed.md).  Probes or OUT given as fsspec
+URLs (``s3://``, ``file://``, ``memory://``) are :class:`satbake.service.stores.StoreJob` tasks
+instead: fetched, baked locally and published on the store (:mod:`satbake.service.stores`).
+Results come back as
 :class:`BakeResult`, so the command prints the same progress lines, JSON summary and exit codes
 as a local bake, and the daemon records them in its state database as it does a local worker's.
 
@@ -57,7 +60,7 @@ from typing import TYPE_CHECKING, Any
 from satbake.config import parse_cluster_address as parse_address
 from satbake.errors import BackendUnavailable
 from satbake.formats.atomic import sweep_staging
-from satbake.service import batch
+from satbake.service import batch, stores
 from satbake.service.batch import BakeResult, Job
 from satbake.service.logs import LogFormat
 from satbake.settings import Settings
@@ -91,6 +94,8 @@ def _bake_task(job: Job, log_level: int, log_format: LogFormat = "text") -> Bake
     if (log_format, log_level) != _PREPARED:
         batch.prepare_worker(log_format, log_level)
         _PREPARED = (log_format, log_level)
+    if isinstance(job, stores.StoreJob):  # a URL probe or OUT: fetched, baked, published
+        return stores.run_store_job(job)
     return batch.run_job(job)
 
 
@@ -390,13 +395,17 @@ def bake_cluster(
     """
     if (address is None) == (client is None):
         raise TypeError("bake_cluster needs address or client, not both")
-    queue, estimates, targets = batch.plan_jobs(probes, out, settings, cache_dir, force, needs)
+    store = stores.uses_store(probes, out)  # URLs: satbake.service.stores, on the workers
+    planner = stores.plan_jobs if store else batch.plan_jobs
+    queue, estimates, targets = planner(probes, out, settings, cache_dir, force, needs)
     with contextlib.ExitStack() as stack:
         if client is None:
             assert address is not None
             client = stack.enter_context(connect(address, settings, log_level))
         pool = ClusterPool(client, settings, prefix="satbake-bake", log_level=log_level)
         results = _run(pool, queue, estimates, on_result, info)
+    if store:  # what killed workers left on the store (staging, claims of this batch's token)
+        stores.sweep(job for _, job in queue)
     for folder in dict.fromkeys(t.parent for t in targets):  # what killed workers left
         sweep_staging(folder)
     return results

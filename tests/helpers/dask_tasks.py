@@ -26,11 +26,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import distributed
 import numpy as np
 import OpenImageIO as oiio
 from distributed import Client
 from distributed.diagnostics.plugin import SchedulerPlugin
 
+from satbake.settings import Settings
 from tests.helpers.paths import shared_probes
 from tests.helpers.probes import write_image
 
@@ -126,3 +128,30 @@ def scheduler_and_workers(folder: Path, worker_env: dict[str, str]) -> Iterator[
         os.killpg(workers.pid, signal.SIGKILL)  # no orphan bake left behind
         scheduler.wait()
         workers.wait()
+
+
+#: The small bake the cluster tests run (16-texel faces, two orders): command-line flags and the
+#: same as Settings.
+SMALL_FLAGS = ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--outputs", "faces,sat"]
+SMALL_SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
+
+
+def worker_processes(**env: str) -> distributed.LocalCluster:
+    """A LocalCluster of 2 worker processes x 1 thread, with ``env`` in the workers'
+    environment (set while they start, restored afterwards)."""
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        return distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=50,
+        )
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

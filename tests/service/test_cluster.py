@@ -31,40 +31,22 @@ from satbake.service.batch import Job  # noqa: E402
 from satbake.settings import Settings  # noqa: E402
 from tests.helpers import faults  # noqa: E402
 from tests.helpers.dask_tasks import (  # noqa: E402
+    SMALL_FLAGS,
+    SMALL_SETTINGS,
     output_tree,
     scheduler_and_workers,
     small_probes,
+    worker_processes,
 )
 
-FLAGS = ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--outputs", "faces,sat"]
-SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
+FLAGS, SETTINGS = SMALL_FLAGS, SMALL_SETTINGS
 PROBES = 48
-
-
-def _local_cluster(**env: str):
-    """2 worker processes x 1 thread, with ``env`` in the workers' environment."""
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        return distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            silence_logs=50,
-        )
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
 
 
 @pytest.fixture(scope="module")
 def scheduler():
     """A LocalCluster shared by the tests that need no fault hooks: its scheduler address."""
-    with _local_cluster() as local:
+    with worker_processes() as local:
         yield local.scheduler_address
 
 
@@ -145,7 +127,7 @@ def test_a_worker_killed_mid_bake_is_rescheduled_and_nothing_partial_is_publishe
     killed: list[int] = []
     seen_partial: list[str] = []
     # Every bake sleeps 1.5 s after its first EXR file, its staging folder half written.
-    with _local_cluster(**faults.env(slow=1.5)) as local, distributed.Client(local) as client:
+    with worker_processes(**faults.env(slow=1.5)) as local, distributed.Client(local) as client:
         results: list = []
         errors: list[BaseException] = []
 
@@ -222,7 +204,7 @@ def test_a_scheduler_that_goes_away_ends_the_batch_and_a_rerun_resumes(probes, t
     for name in published:  # whatever was published is whole
         manifest = json.loads((out / name / "manifest.json").read_text())
         assert all((out / name / f["path"]).is_file() for f in manifest["files"])
-    with _local_cluster() as local, distributed.Client(local) as client:
+    with worker_processes() as local, distributed.Client(local) as client:
         results = cluster.bake_cluster(
             names, out, SETTINGS, client=client, cache_dir=out / ".satbake-cache"
         )

@@ -32,18 +32,18 @@ from satbake.errors import ExitCode  # noqa: E402
 from satbake.service import cluster  # noqa: E402
 from satbake.service.batch import BASELINE_BYTES, estimate_memory  # noqa: E402
 from satbake.service.watch import LOCK_NAME, STATE_NAME  # noqa: E402
-from satbake.settings import Settings  # noqa: E402
 from tests.helpers import faults  # noqa: E402
 from tests.helpers.dask_tasks import (  # noqa: E402
     SEEN,
+    SMALL_FLAGS,
+    SMALL_SETTINGS,
     output_tree,
     record_tasks,
     scheduler_and_workers,
     small_probes,
 )
 
-FLAGS = ["--face-size", "16", "--backend", "cpu", "--orders", "1,2", "--outputs", "faces,sat"]
-SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
+FLAGS, SETTINGS = SMALL_FLAGS, SMALL_SETTINGS
 DAEMON = ["--once", "--settle", "0.2", "--quarantine-after", "0", *FLAGS]
 PROBES = 5
 pytestmark = pytest.mark.usefixtures("daemon_deadline")  # tests/service/conftest.py
