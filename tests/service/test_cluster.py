@@ -40,7 +40,7 @@ from tests.helpers.dask_tasks import (  # noqa: E402
 )
 
 FLAGS, SETTINGS = SMALL_FLAGS, SMALL_SETTINGS
-PROBES = 48
+PROBES = 50  # the batch of 50
 
 
 @pytest.fixture(scope="module")
