@@ -104,6 +104,7 @@ class Settings:
     allow_ldr: bool = False
     sanitize: bool = False
     keep_negative: bool = False
+    radiance_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # after colour conversion
     max_memory: int = 4 << 30
     # Faces
     face_size: int | None = None
@@ -207,6 +208,12 @@ class Settings:
                 f"diffuse_method must be one of {', '.join(DIFFUSE_METHODS)}, "
                 f"not {self.diffuse_method!r}"
             )
+        scale = tuple(float(s) for s in self.radiance_scale)
+        if len(scale) != 3 or not all(math.isfinite(s) and s >= 0.0 for s in scale):
+            raise SettingsError(
+                f"radiance_scale must be three finite numbers >= 0 (R, G, B), not {scale}"
+            )
+        object.__setattr__(self, "radiance_scale", scale)
         if not self.light_threshold > 0.0:
             raise SettingsError(f"light_threshold must be > 0, not {self.light_threshold}")
 

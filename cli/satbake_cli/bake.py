@@ -310,6 +310,12 @@ def add_skip_arguments(p: argparse.ArgumentParser) -> None:
         "(repeatable)",
     )
     skip.add_argument(
+        "--apply-light-params",
+        action="store_true",
+        help="USD --scene: bake each dome light's color x intensity x 2^exposure into its "
+        "probe (default: recorded in the manifest only)",
+    )
+    skip.add_argument(
         "--no-diffuse", action="store_true", help="skip diffuse irradiance outputs (irradiance, sh)"
     )
     fields = {f.name for f in dataclasses.fields(Settings)}
@@ -361,7 +367,12 @@ def stage_from_args(args: argparse.Namespace, max_memory: int | None = None) -> 
         return cached
     from satbake.pipeline.usd_scene import analyse_stage, parse_variants  # lazy: pxr
 
-    stage = analyse_stage(args.scene, variants=parse_variants(args.variant), max_memory=max_memory)
+    stage = analyse_stage(
+        args.scene,
+        variants=parse_variants(args.variant),
+        max_memory=max_memory,
+        apply_light_params=getattr(args, "apply_light_params", False),
+    )
     args._stage = stage
     return stage
 
@@ -377,6 +388,8 @@ def _batches(
     usd = scene is not None and _is_usd(scene)
     if getattr(args, "variant", None) and not usd:
         raise SettingsError("--variant needs a USD --scene (.usd, .usda, .usdc, .usdz)")
+    if getattr(args, "apply_light_params", False) and not usd:
+        raise SettingsError("--apply-light-params needs a USD --scene (.usd, .usda, .usdc, .usdz)")
     if args.probes:
         if usd and stage_from_args(args).probes and not args.quiet:
             print(

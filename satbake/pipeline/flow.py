@@ -54,6 +54,7 @@ def load(probe_path: str | Path, settings: Settings) -> Probe:
         allow_ldr=settings.allow_ldr,
         sanitize=settings.sanitize,
         keep_negative=settings.keep_negative,
+        radiance_scale=settings.radiance_scale,
         max_bytes=settings.max_memory,
     )
 

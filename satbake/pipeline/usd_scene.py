@@ -13,8 +13,9 @@ layer's folder and capped, as for glTF.  ``docs/pipeline.md`` "USD stages" has t
   stage's resolver resolved it relative to the layer that authored the opinion;
   ``inputs:texture:format`` -> satbake's projection; the world rotation -> ``rotate`` /
   ``flip_x`` (:func:`dome_orientation`); ``inputs:intensity``, ``inputs:exposure`` and
-  ``inputs:color`` are recorded in the manifest, not applied.  Probes that share a texture file,
-  projection and rotation bake once.
+  ``inputs:color`` are recorded in the manifest, and with ``--apply-light-params`` baked in as
+  the probe's ``radiance_scale`` (``color x intensity x 2^exposure``).  Probes that share a
+  texture file, projection, rotation and scale bake once.
 * **Materials**: ``UsdShade.MaterialBindingAPI.ComputeBoundMaterial`` (direct and collection
   bindings, all-purpose) of every rendered ``UsdGeom.Gprim``; the surface of the ``mtlx`` render
   context when the material has one, else the universal one: ``UsdPreviewSurface``,
@@ -109,9 +110,15 @@ class DomeProbe:
     flip_x: bool
     prims: tuple[str, ...]
     lights: tuple[dict[str, Any], ...] = field(compare=False, default=())
+    radiance_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)  # --apply-light-params
 
     def settings_changes(self) -> dict[str, Any]:
-        return {"projection": self.projection, "rotate": self.rotate, "flip_x": self.flip_x}
+        return {
+            "projection": self.projection,
+            "rotate": self.rotate,
+            "flip_x": self.flip_x,
+            "radiance_scale": self.radiance_scale,
+        }
 
 
 @dataclass(frozen=True)
@@ -252,8 +259,12 @@ def analyse_stage(
     *,
     variants: Sequence[tuple[str, str]] = (),
     max_memory: int | None = None,
+    apply_light_params: bool = False,
 ) -> StageAnalysis:
-    """Read a USD stage: its dome lights' probes and its materials' needs (the module rules)."""
+    """Read a USD stage: its dome lights' probes and its materials' needs (the module rules).
+
+    ``apply_light_params``: bake each dome light's ``color x intensity x 2^exposure`` into its
+    probe's radiance (UsdLux's emitted radiance), instead of only recording them."""
     path = Path(path)
     stage = open_stage(path, variants)
     from pxr import Usd, UsdGeom
@@ -262,7 +273,7 @@ def analyse_stage(
     up_axis = str(UsdGeom.GetStageUpAxis(stage))
     notes: list[str] = []
     prims = list(Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()))
-    probes, problems = _dome_probes(prims, up_axis, notes)
+    probes, problems = _dome_probes(prims, up_axis, notes, apply_light_params)
     materials = _materials(stage, prims, files, notes)
     details = {
         "stage": str(path),
@@ -290,14 +301,14 @@ def _asset(attr: Any) -> tuple[str, str, str]:
 
 
 def _dome_probes(
-    prims: Sequence[Any], up_axis: str, notes: list[str]
+    prims: Sequence[Any], up_axis: str, notes: list[str], apply_light_params: bool = False
 ) -> tuple[list[DomeProbe], list[str]]:
     from pxr import Sdf, Usd, UsdGeom, UsdLux
 
     dome_types = [UsdLux.DomeLight] + (
         [UsdLux.DomeLight_1] if hasattr(UsdLux, "DomeLight_1") else []
     )
-    groups: dict[tuple[str, str, float, bool], list[dict[str, Any]]] = {}
+    groups: dict[tuple[str, str, float, bool, tuple[float, ...]], list[dict[str, Any]]] = {}
     problems: list[str] = []
     for prim in prims:
         schema = next((t for t in dome_types if prim.IsA(t)), None)
@@ -361,9 +372,13 @@ def _dome_probes(
             "intensity": float(api.GetIntensityAttr().Get()),
             "exposure": float(api.GetExposureAttr().Get()),
             "color": [float(c) for c in colour] if colour is not None else [1.0, 1.0, 1.0],
-            "applied": False,  # light parameters are recorded, not baked in
+            "applied": apply_light_params,  # baked into the radiance, or only recorded
         }
-        key = (os.path.realpath(resolved), projection, rotate, flip)
+        scale = (1.0, 1.0, 1.0)
+        if apply_light_params:  # UsdLux: emitted radiance = color x intensity x 2^exposure
+            gain = record["intensity"] * 2.0 ** record["exposure"]
+            scale = tuple(c * gain for c in record["color"])
+        key = (os.path.realpath(resolved), projection, rotate, flip, scale)
         groups.setdefault(key, []).append(record)
     probes = [
         DomeProbe(
@@ -373,6 +388,7 @@ def _dome_probes(
             key[3],
             tuple(r["prim"] for r in records),
             tuple(records),
+            (key[4][0], key[4][1], key[4][2]),
         )
         for key, records in groups.items()
     ]

@@ -265,6 +265,7 @@ def load_probe(
     allow_ldr: bool = False,
     sanitize: bool = False,
     keep_negative: bool = False,
+    radiance_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
     max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> Probe:
     """Read, validate and convert a probe; see the module docstring for the stages.
@@ -278,6 +279,8 @@ def load_probe(
         colour space and the OCIO config (a built-in ``ocio://`` name or a file).
     allow_ldr: accept 8/16-bit integer files (as sRGB-encoded unless input_colorspace says).
     sanitize: replace NaN/Inf by 0 instead of failing; keep_negative: do not clamp values < 0.
+    radiance_scale: R, G, B multipliers of the working-space radiance (a USD dome light's
+        colour x intensity x 2^exposure); the report describes the file before it.
     max_bytes: refuse files whose float32 pixels would take more memory than this.
 
     Raises ProbeError for bad files and SettingsError for bad options.
@@ -320,6 +323,8 @@ def load_probe(
         sanitized=nonfinite_count > 0,
         **_value_stats(stack, config.getDefaultLumaCoefs()),
     )
+    if tuple(radiance_scale) != (1.0, 1.0, 1.0):
+        stack *= np.asarray(radiance_scale, dtype=stack.dtype)
     if source.source == "assumed":  # said once the probe is known to be good: errors stay one line
         _log.warning(
             "%s: no colour space in the file's metadata; assuming %r", paths[0], source.name

@@ -14,9 +14,11 @@ import sys
 
 import numpy as np
 import pytest
+from pxr import Sdf, Usd, UsdGeom  # the usd extra (requirements/dev.txt): never skipped
 from satbake_cli import main
 
 from satbake.errors import ExitCode
+from satbake.formats.exr import read_exr_parts
 from satbake.manifest import read_manifest
 from satbake.pipeline.scene import levels_needed, plan
 from satbake.pipeline.usd_scene import analyse_stage, dome_orientation
@@ -24,9 +26,6 @@ from satbake.settings import Settings
 from satbake.source.probe import load_probe
 from tests.helpers import usd_stages as us
 from tests.helpers.paths import EXAMPLE_PROBE, ROOT
-
-pxr = pytest.importorskip("pxr")  # the usd extra: in requirements/dev.txt, so CI has it
-from pxr import Sdf, UsdGeom  # noqa: E402
 
 GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 FIXTURE = ROOT / "tests" / "helpers" / "stages" / "shot.usda"
@@ -108,6 +107,35 @@ def test_several_dome_lights_and_one_texture_baked_once(tmp_path, capsys):
     }
     assert {s["what"] for s in manifest["skipped"]} >= {"irradiance", "sh"}
     assert scene["stage"] == str(stage)
+
+
+def test_apply_light_params_bakes_color_intensity_and_exposure_into_the_probe(tmp_path, capsys):
+    """UsdLux: emitted radiance = color x intensity x 2^exposure: (1, 0.5, 0.25) x 2 x 2^1.
+    Level 0 (a footprint average of the source) is linear in the radiance, so the applied bake's
+    level 0 is the recorded bake's times the scale, to float32 rounding of the two products
+    (2 ulp, 2.4e-7 relative)."""
+    stage, _, _ = _two_domes_stage(tmp_path)
+    analysis = analyse_stage(stage, apply_light_params=True)
+    assert analysis.probes[0].radiance_scale == (4.0, 2.0, 1.0)
+    assert bake(tmp_path / "recorded", stage) == ExitCode.OK
+    assert bake(tmp_path / "applied", stage, "--apply-light-params", "--json") == ExitCode.OK
+    capsys.readouterr()
+    manifest = read_manifest(tmp_path / "applied" / "out" / "sky")
+    assert manifest["settings"]["radiance_scale"] == [4.0, 2.0, 1.0]
+    assert all(light["applied"] for light in manifest["scene"]["dome_lights"])
+    recorded = read_manifest(tmp_path / "recorded" / "out" / "sky")
+    assert recorded["settings"]["radiance_scale"] == [1.0, 1.0, 1.0]
+    level0 = "chain_ggx_00_dp.exr"
+    before = read_exr_parts(tmp_path / "recorded" / "out" / "sky" / level0)
+    after = read_exr_parts(tmp_path / "applied" / "out" / "sky" / level0)
+    for part, (data, _) in before.items():
+        expected = data.astype(np.float64) * np.array([4.0, 2.0, 1.0])
+        assert np.allclose(after[part][0], expected, rtol=2.4e-7, atol=0.0), part
+
+
+def test_apply_light_params_without_a_usd_scene_is_a_usage_error(tmp_path, capsys):
+    code = main(["bake", str(EXAMPLE_PROBE), "-o", str(tmp_path), "--apply-light-params"])
+    assert code == ExitCode.USAGE and "--apply-light-params" in capsys.readouterr().err
 
 
 def test_a_referenced_layer_resolves_its_textures_relative_to_itself(tmp_path):
@@ -237,5 +265,5 @@ def test_z_up_domelight_1_on_the_scene_pole(tmp_path):
     st.GetRootLayer().Save()
     (probe,) = analyse_stage(tmp_path / "shot.usda").probes
     assert probe.lights[0]["pole_axis"] == "Z" and probe.rotate == pytest.approx(180.0)
-    assert UsdGeom.GetStageUpAxis(pxr.Usd.Stage.Open(str(tmp_path / "shot.usda"))) == "Z"
+    assert UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(tmp_path / "shot.usda"))) == "Z"
     assert Sdf.Layer.FindOrOpen(str(tmp_path / "shot.usda")) is not None
