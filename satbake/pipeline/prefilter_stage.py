@@ -87,8 +87,9 @@ class _Writer:
 
     def exr(self, role: str, name: str, data: np.ndarray, fields: dict[str, Any]) -> np.ndarray:
         """Write ``data`` (dual-paraboloid ``[2, ...]`` or cube ``[6, ...]`` faces) as ``name``;
-        returns the float32 faces the file holds."""
-        faces = np.stack([np.ascontiguousarray(face, dtype=np.float32) for face in data])
+        returns the float32 faces the file holds (``data`` itself when it is float32 and
+        contiguous already, as the chain's levels are: no copy of a level)."""
+        faces = np.ascontiguousarray(data, dtype=np.float32)
         names = _DP_PARTS if len(faces) == 2 else _CUBE_PARTS
         parts: Parts = [
             (part, faces[f], {**self.attributes, **fields, "face": face})

@@ -385,37 +385,34 @@ def job_result(
     ``make`` ran or failed (a store job knows it only once its probe is fetched).
     """
 
-    def failed(exit_code: int, error: str, error_kind: str) -> BakeResult:
-        return BakeResult.failure(
-            job,
-            exit_code,
-            name_in_errors(error),
-            error_kind,
-            time.perf_counter() - start,
-            estimate(),
-        )
-
+    failure: tuple[int, str | None, str] | None = None  # (exit code, line, kind)
     try:
         manifest = make()
     except SatbakeError as exc:
-        return failed(exc.exit_code, str(exc), type(exc).__name__)
+        failure = (exc.exit_code, str(exc), type(exc).__name__)
     except MemoryError:
-        message = f"{job.probe}: out of memory (estimate {estimate() >> 20} MiB)"
-        return failed(ExitCode.INTERNAL, message, "MemoryError")
+        failure = (ExitCode.INTERNAL, None, "MemoryError")  # its line names the estimate
     except Exception as exc:  # a bug: report it with its traceback, keep going
         detail = "".join(traceback.format_exception(exc)).rstrip()
         message = f"{job.probe}: internal error: {exc!r}\n{detail}"
-        return failed(ExitCode.INTERNAL, message, type(exc).__name__)
+        failure = (ExitCode.INTERNAL, message, type(exc).__name__)
+    memory = estimate()  # once, after the bake: a store job knows it once its probe is fetched
+    seconds = time.perf_counter() - start
+    if failure is not None:
+        code, error, kind = failure
+        if error is None:
+            error = f"{job.probe}: out of memory (estimate {memory >> 20} MiB)"
+        return BakeResult.failure(job, code, name_in_errors(error), kind, seconds, memory)
     return BakeResult(
         job.probe,
         job.out,
         True,
         ExitCode.OK,
-        time.perf_counter() - start,
+        seconds,
         outcome=manifest.get("cache", {}).get("outcome", "baked"),
         backend=manifest.get("backend", {}).get("name", ""),
         skipped=list(manifest.get("skipped", [])),
-        memory_estimate=estimate(),
+        memory_estimate=memory,
         tag=job.tag,
     )
 

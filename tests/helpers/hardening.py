@@ -15,6 +15,7 @@ source's pole energy and doubtful probes) run the installed ``satbake`` on files
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from satbake.config import CACHE_DIRNAME
+from tests.helpers.paths import ROOT
 from tests.helpers.probes import write_image
 
 FAST_BAKE = ["--face-size", "16", "--orders", "1", "--backend", "cpu", "--jobs", "1"]
@@ -32,6 +34,23 @@ def run_satbake(*args: str, cwd: Path | None = None) -> subprocess.CompletedProc
     """The installed ``satbake ARGS`` (beside this Python), run to its end within 60 s."""
     exe = Path(sys.executable).with_name("satbake")
     return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=60, cwd=cwd)
+
+
+def start_satbake(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    """``python -m satbake_cli ARGS`` from this checkout, started (not waited for), its output
+    piped: for tests that signal or race it."""
+    environment = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")]),
+        **(env or {}),
+    }
+    return subprocess.Popen(
+        [sys.executable, "-m", "satbake_cli", *args],
+        env=environment,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def write_probe(path: Path, pixels: np.ndarray) -> Path:

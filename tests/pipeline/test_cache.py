@@ -9,9 +9,6 @@ pipeline's probe ``load``; timings are measured here and printed.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -27,7 +24,8 @@ from satbake.sat import backends
 from satbake.sat.backends.cpu import CPUBackend
 from satbake.settings import Settings
 from tests.helpers import faults
-from tests.helpers.paths import EXAMPLE_PROBE, ROOT
+from tests.helpers.hardening import start_satbake
+from tests.helpers.paths import EXAMPLE_PROBE
 
 SETTINGS = Settings(face_size=16, backend="cpu", orders=(1, 2), outputs=("faces", "sat"))
 
@@ -195,21 +193,6 @@ def test_cli_cache_flags(tmp_path, capsys):
     assert (tmp_path / "shared" / "results").is_dir()
 
 
-def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    environment = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")]),
-        **(env or {}),
-    }
-    return subprocess.Popen(
-        [sys.executable, "-m", "satbake_cli", *args],
-        env=environment,
-        text=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
-
-
 def test_two_processes_baking_the_same_probe_make_one_correct_result(tmp_path):
     """Concurrent bakes serialise on the cache locks: one bakes, the other finds its result."""
     out = tmp_path / "out"
@@ -229,9 +212,9 @@ def test_two_processes_baking_the_same_probe_make_one_correct_result(tmp_path):
     slow = faults.env(slow=0.6)  # the first bake holds its locks for 0.6 s
     start = time.perf_counter()
     procs = [
-        _cli(*args, "-o", str(out), env=slow),
-        _cli(*args, "-o", str(out), env=slow),
-        _cli(*args, "-o", str(tmp_path / "other"), env=slow),
+        start_satbake(*args, "-o", str(out), env=slow),
+        start_satbake(*args, "-o", str(out), env=slow),
+        start_satbake(*args, "-o", str(tmp_path / "other"), env=slow),
     ]
     outcomes = []
     for proc in procs:

@@ -20,17 +20,16 @@ import threading
 import time
 from pathlib import Path
 
+import distributed
 import pytest
 from satbake_cli import main
 
-distributed = pytest.importorskip("distributed")  # the cluster extra; dev.txt always has it
-
-from satbake.errors import ExitCode  # noqa: E402
-from satbake.service import cluster  # noqa: E402
-from satbake.service.batch import Job  # noqa: E402
-from satbake.settings import Settings  # noqa: E402
-from tests.helpers import faults  # noqa: E402
-from tests.helpers.dask_tasks import (  # noqa: E402
+from satbake.errors import ExitCode
+from satbake.service import cluster
+from satbake.service.batch import Job
+from satbake.settings import Settings
+from tests.helpers import faults
+from tests.helpers.dask_tasks import (
     SMALL_FLAGS,
     SMALL_SETTINGS,
     output_tree,

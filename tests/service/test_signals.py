@@ -9,15 +9,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from tests.helpers import faults
-from tests.helpers.hardening import file_tree
-from tests.helpers.paths import ROOT
+from tests.helpers.hardening import file_tree, start_satbake
 
 _FAST67 = ["--face-size", "16", "--backend", "cpu"]
 
@@ -32,23 +30,8 @@ def _probe67(folder: Path, name: str, scale: float = 1.0) -> Path:
     return write_image(folder / name, image)
 
 
-def _cli67(*args: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    environment = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "cli")]),
-        **(env or {}),
-    }
-    return subprocess.Popen(
-        [sys.executable, "-m", "satbake_cli", *args],
-        env=environment,
-        text=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
-
-
 def _run67(*args: str, timeout: float = 60) -> tuple[int, str, str]:
-    proc = _cli67(*args)
+    proc = start_satbake(*args)
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -88,7 +71,7 @@ def earlier67(tmp_path: Path) -> tuple[Path, Path, dict[str, bytes]]:
 def test_sigterm_mid_bake_exits_130_and_leaves_no_staging(earlier67, jobs):
     tmp_path, out, before = earlier67
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
-    proc = _cli67(
+    proc = start_satbake(
         "bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67,
         env=faults.env(slow=60),
     )  # fmt: skip
@@ -107,7 +90,7 @@ def test_sigkill_mid_bake_staging_is_swept_by_the_next_bake(earlier67, jobs):
     tmp_path, out, before = earlier67
     probes = [_probe67(tmp_path / "in", f"late{n}.exr", 2.0 + n) for n in range(int(jobs))]
     args = ["bake", *map(str, probes), "-o", str(out), "-j", jobs, *_FAST67]
-    proc = _cli67(*args, env=faults.env(slow=60))
+    proc = start_satbake(*args, env=faults.env(slow=60))
     _wait_half_written67(out, proc, count=int(jobs))
     proc.kill()  # the workers die with it (PR_SET_PDEATHSIG)
     proc.communicate(timeout=60)
@@ -127,7 +110,7 @@ def test_a_live_concurrent_bakes_staging_is_not_swept(earlier67):
     stale = out / ".gone.x1y2z3.partial"  # a killed bake's leftover: nobody holds its lock
     stale.mkdir()
     (stale / "faces.exr").write_bytes(b"v/1\x01half")
-    live = _cli67("bake", str(late), "-o", str(out), *_FAST67, env=faults.env(slow=60))
+    live = start_satbake("bake", str(late), "-o", str(out), *_FAST67, env=faults.env(slow=60))
     try:
         _wait_half_written67(out, live)
         (held,) = [p for p in _staging67(out) if p != stale]

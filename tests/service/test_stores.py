@@ -21,22 +21,21 @@ import threading
 import time
 from pathlib import Path
 
+import distributed
+import fsspec
 import pytest
 from satbake_cli import main
 
-distributed = pytest.importorskip("distributed")  # the cluster extra; dev.txt always has it
-fsspec = pytest.importorskip("fsspec")
-
-from satbake.errors import ExitCode  # noqa: E402
-from satbake.service import cluster  # noqa: E402
-from tests.helpers import store_faults  # noqa: E402
-from tests.helpers.dask_tasks import (  # noqa: E402
+from satbake.errors import ExitCode
+from satbake.service import cluster
+from tests.helpers import store_faults
+from tests.helpers.dask_tasks import (
     SMALL_FLAGS,
     SMALL_SETTINGS,
     small_probes,
     worker_processes,
 )
-from tests.helpers.store_trees import hidden, local_tree, store_tree  # noqa: E402
+from tests.helpers.store_trees import hidden, local_tree, store_tree
 
 FLAGS, SETTINGS = SMALL_FLAGS, SMALL_SETTINGS
 PROBES = 8

@@ -23,17 +23,16 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import distributed
 import pytest
 from satbake_cli import main
 
-distributed = pytest.importorskip("distributed")  # the cluster extra; dev.txt always has it
-
-from satbake.errors import ExitCode  # noqa: E402
-from satbake.service import cluster  # noqa: E402
-from satbake.service.batch import BASELINE_BYTES, estimate_memory  # noqa: E402
-from satbake.service.watch import LOCK_NAME, STATE_NAME  # noqa: E402
-from tests.helpers import faults  # noqa: E402
-from tests.helpers.dask_tasks import (  # noqa: E402
+from satbake.errors import ExitCode
+from satbake.service import cluster
+from satbake.service.batch import BASELINE_BYTES, estimate_memory
+from satbake.service.watch import LOCK_NAME, STATE_NAME
+from tests.helpers import faults
+from tests.helpers.dask_tasks import (
     SEEN,
     SMALL_FLAGS,
     SMALL_SETTINGS,
