@@ -36,6 +36,7 @@ __all__ = [
     "atomic_path",
     "atomic_write",
     "check_not_watched",
+    "json_text",
     "new_staging",
     "staged_directory",
     "sweep_staging",
@@ -253,9 +254,14 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     file.commit()
 
 
+def json_text(data: Any) -> str:
+    """The JSON satbake writes (manifests, sh.json): sorted keys, indent 2, final newline."""
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"
+
+
 def write_json(path: Path, data: Any) -> None:
-    """:func:`atomic_write` of JSON: sorted keys, indent 2, final newline."""
-    atomic_write(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    """:func:`atomic_write` of :func:`json_text`."""
+    atomic_write(path, json_text(data))
 
 
 @contextmanager

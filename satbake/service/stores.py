@@ -62,7 +62,7 @@ from satbake.errors import (
     SatbakeError,
     SettingsError,
 )
-from satbake.formats.atomic import sweep_staging
+from satbake.formats.atomic import json_text, sweep_staging
 from satbake.service import batch, naming
 from satbake.service.batch import BakeResult, Job
 from satbake.settings import Settings
@@ -450,10 +450,6 @@ def _read_json(fs: AbstractFileSystem, path: str) -> Any:
         return None
 
 
-def _manifest_bytes(manifest: dict[str, Any]) -> bytes:
-    return (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()  # as write_json
-
-
 class _Store:
     """OUT on its store for one job: the destination, the cache entry of its key, the claim."""
 
@@ -508,7 +504,7 @@ class _Store:
         elapsed = time.perf_counter() - start
         manifest["cache"] = {**manifest.get("cache", {}), "key": key, "outcome": "reused"}
         manifest["timings"] = {"cache": round(elapsed, 6), "total": round(elapsed, 6)}
-        data = _manifest_bytes(manifest)
+        data = json_text(manifest).encode()
 
         def put(name: str, target: str) -> None:
             if name == MANIFEST:
